@@ -1,0 +1,297 @@
+"""A dense, fixed-shape simplex for the 6-row parametric LPs of the paper.
+
+Every LP capjax solves has the form
+
+    minimize    sigma * t
+    subject to  W lam + a t = b0 + theta * b1,   lam >= 0,  t free,
+
+with ``W`` the ``(6, N)`` generator wrenches (:func:`capjax.cones.wrench_matrix`),
+``sigma = +-1`` and a scalar parameter ``theta``:
+
+* LP (25), ``ddalpha_min(alpha)``: ``t = ddalpha``, ``a = -[v; 0]``,
+  ``b0 = [-g; 0]``, ``b1 = [0; g x v]``, ``theta = alpha`` (``sigma = -1`` gives
+  ``ddalpha_max``);
+* the static interval (Appendix A): ``t = alpha``, ``a = -b1``, ``b1 -> 0``;
+* static equilibrium at one point: ``a = 0`` (no ``t`` at all).
+
+The state is a tableau ``T`` of shape ``(8, N + 9)``: rows 0-5 are the
+constraints, row 6 the phase-1 reduced costs, row 7 the phase-2 reduced costs;
+columns are ``[lam (N) | t | six artificials | B^-1 b0 | B^-1 b1]``. The
+artificials start the two-phase primal simplex; once a basis is optimal,
+changing ``theta`` keeps it dual feasible, so the walk along ``alpha`` is repaired
+by dual-simplex pivots (warm start) instead of new LPs.
+
+``t`` is pivoted into the basis before anything else and, being free, never
+leaves: its row ``t_row`` holds ``t* = rhs0 + theta rhs1``, so ``beta``, ``gamma``
+and the validity interval of the current linear piece (Appendix C, eqs. 26-29)
+are read off the tableau.
+
+All functions act on one LP (vmap them); every choice is an ``argmin`` over
+masked arrays and every update a rank-one outer product, so there are no
+data-dependent shapes and no gathers of dynamic size. Anti-cycling: Dantzig's
+rule with largest-pivot tie-breaking, switching to Bland's rule after
+``Config.bland_after`` consecutive degenerate pivots.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+N_ROWS = 6  # equality rows: force (3) and moment (3)
+ROW_D1 = 6  # phase-1 reduced costs
+ROW_D2 = 7  # phase-2 reduced costs
+
+
+class Layout(NamedTuple):
+  """Column bookkeeping of a tableau for ``n_lam`` generator columns (static)."""
+
+  n_lam: int
+
+  @property
+  def col_t(self) -> int:
+    return self.n_lam
+
+  @property
+  def col_art(self) -> int:  # first artificial column
+    return self.n_lam + 1
+
+  @property
+  def col_rhs0(self) -> int:
+    return self.n_lam + 7
+
+  @property
+  def col_rhs1(self) -> int:
+    return self.n_lam + 8
+
+  @property
+  def n_cols(self) -> int:
+    return self.n_lam + 9
+
+  def is_lam(self):
+    return jnp.arange(self.n_cols) < self.n_lam
+
+  def is_art_index(self, j):
+    return (j >= self.col_art) & (j < self.col_art + N_ROWS)
+
+
+class LP(NamedTuple):
+  """The simplex state of one LP.
+
+  Attributes:
+    T: ``(8, N + 9)`` tableau (see the module docstring).
+    basis: ``(6,)`` int32 column index basic in each row.
+    t_row: int32 row where ``t`` is basic (meaningful only if ``has_t``).
+    has_t: bool, ``t`` is in the basis (False when its column vanishes).
+  """
+
+  T: jax.Array
+  basis: jax.Array
+  t_row: jax.Array
+  has_t: jax.Array
+
+
+def pivot(T: jax.Array, r: jax.Array, j: jax.Array) -> jax.Array:
+  """Gauss-Jordan pivot of the whole tableau on element ``(r, j)``."""
+  rows = jnp.arange(T.shape[0])
+  er = (rows == r).astype(T.dtype)
+  col = T @ (jnp.arange(T.shape[1]) == j).astype(T.dtype)  # (8,)
+  prow = er @ T  # (n_cols,)
+  p = jnp.sum(col * er)
+  p = jnp.where(p == 0, 1.0, p)  # guarded: callers never pivot on zero
+  new_row = prow / p
+  return T - jnp.outer(col - er, new_row)
+
+
+def rhs(T: jax.Array, layout: Layout, theta: jax.Array) -> jax.Array:
+  """Basic values ``x_B(theta) = B^-1 (b0 + theta b1)``, ``(6,)``."""
+  return T[:N_ROWS, layout.col_rhs0] + theta * T[:N_ROWS, layout.col_rhs1]
+
+
+def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
+  """The starting tableau: ``t`` basic, artificials basic in the other rows.
+
+  ``t`` is pivoted in on the row where ``|a|`` is largest; the remaining rows are
+  then sign-normalized at ``theta0`` so that every artificial starts >= 0 (a
+  feasible phase-1 basis). The artificial of ``t``'s row is never used again.
+  If ``a`` vanishes (``max |a| <= tol``), ``t`` stays out and phase 1 alone
+  decides feasibility.
+
+  Args:
+    W: ``(6, N)``; a, b0, b1: ``(6,)``; theta0, sigma: scalars.
+  """
+  n = W.shape[1]
+  layout = Layout(n)
+  dt = W.dtype
+  T = jnp.concatenate([W, a[:, None], jnp.eye(N_ROWS, dtype=dt), b0[:, None], b1[:, None]], axis=1)
+  T = jnp.concatenate([T, jnp.zeros((2, layout.n_cols), dt)], axis=0)
+  basis = layout.col_art + jnp.arange(N_ROWS, dtype=jnp.int32)
+  r = jnp.argmax(jnp.abs(a)).astype(jnp.int32)
+  has_t = jnp.abs(a[r]) > tol
+  T = jnp.where(has_t, pivot(T, r, layout.col_t), T)
+  basis = jnp.where(has_t & (jnp.arange(N_ROWS) == r), layout.col_t, basis).astype(jnp.int32)
+  # Flip rows (except t's) with negative rhs; their artificial column is e_i,
+  # so flipping the artificial's sign with the row keeps it +e_i.
+  x = rhs(T, layout, theta0)
+  is_t_row = has_t & (jnp.arange(N_ROWS) == r)
+  s = jnp.where(is_t_row | (x >= 0), 1.0, -1.0).astype(dt)
+  T = T.at[:N_ROWS].multiply(s[:, None])
+  art_cols = layout.col_art + jnp.arange(N_ROWS)
+  T = T.at[jnp.arange(N_ROWS), art_cols].set(jnp.where(is_t_row, T[jnp.arange(N_ROWS), art_cols], 1.0))
+  # Phase-1 costs: 1 on the artificials of the non-t rows.
+  c1 = jnp.zeros(layout.n_cols, dt).at[art_cols].set(jnp.where(is_t_row, 0.0, 1.0))
+  cb1 = jnp.where(is_t_row, 0.0, 1.0).astype(dt)
+  d1 = c1 - cb1 @ T[:N_ROWS]
+  # Phase-2 costs: sigma on t, which is basic in row r.
+  c2 = jnp.zeros(layout.n_cols, dt).at[layout.col_t].set(sigma)
+  cb2 = jnp.where(is_t_row, sigma, 0.0).astype(dt)
+  d2 = c2 - cb2 @ T[:N_ROWS]
+  # The rhs entries of the cost rows are objective values we never read.
+  T = T.at[ROW_D1].set(d1).at[ROW_D2].set(d2)
+  return LP(T=T, basis=basis, t_row=r, has_t=has_t)
+
+
+class Choice(NamedTuple):
+  """A proposed pivot and what it means.
+
+  Attributes:
+    found: a pivot ``(r, j)`` was chosen.
+    r, j: int32 pivot row and entering column.
+    done: no pivot needed (primal: optimal; dual: primal feasible).
+    fail: primal: unbounded (entering column, no blocking row); dual:
+      infeasible (violated row, no entering column).
+    degenerate: the pivot moves the objective by ~0 (counts toward Bland).
+  """
+
+  found: jax.Array
+  r: jax.Array
+  j: jax.Array
+  done: jax.Array
+  fail: jax.Array
+  degenerate: jax.Array
+
+
+def _first(mask):
+  return jnp.argmax(mask).astype(jnp.int32)
+
+
+def primal_choice(lp: LP, layout: Layout, cost_row: int | jax.Array, theta, bland, tol) -> Choice:
+  """Primal simplex pricing and ratio test on reduced-cost row ``cost_row``."""
+  T = lp.T
+  d = T[cost_row]
+  elig = layout.is_lam() & (d < -tol)
+  any_in = jnp.any(elig)
+  j_dantzig = jnp.argmin(jnp.where(elig, d, jnp.inf)).astype(jnp.int32)
+  j = jnp.where(bland, _first(elig), j_dantzig)
+  col = T[:N_ROWS] @ (jnp.arange(layout.n_cols) == j).astype(T.dtype)
+  x = jnp.maximum(rhs(T, layout, theta), 0.0)
+  rows = jnp.arange(N_ROWS)
+  not_t = ~(lp.has_t & (rows == lp.t_row))
+  art_basic = layout.is_art_index(lp.basis)
+  # A zero-valued artificial blocks in either direction: it must stay at 0.
+  art_zero_block = art_basic & (x <= tol) & (jnp.abs(col) > tol)
+  pos = col > tol
+  cand = not_t & (pos | art_zero_block)
+  ratio = jnp.where(art_zero_block, 0.0, x / jnp.where(pos, col, 1.0))
+  ratio = jnp.where(cand, ratio, jnp.inf)
+  rmin = jnp.min(ratio)
+  ties = cand & (ratio <= rmin + tol)
+  r_dantzig = jnp.argmax(jnp.where(ties, jnp.abs(col), -1.0)).astype(jnp.int32)
+  r_bland = jnp.argmin(jnp.where(ties, lp.basis, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
+  r = jnp.where(bland, r_bland, r_dantzig)
+  any_out = jnp.any(cand)
+  return Choice(
+      found=any_in & any_out,
+      r=r,
+      j=j,
+      done=~any_in,
+      fail=any_in & ~any_out,
+      degenerate=rmin <= tol,
+  )
+
+
+def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
+  """Dual simplex step that makes the basis valid just beyond ``theta``.
+
+  A row is violated if its basic value is negative at ``theta + eps``: negative
+  now, or zero now and decreasing with ``theta``. A basic artificial is violated
+  if it is nonzero at ``theta + eps``; it must move back to 0 from either side.
+  """
+  T = lp.T
+  x0 = T[:N_ROWS, layout.col_rhs0]
+  x1 = T[:N_ROWS, layout.col_rhs1]
+  x = x0 + theta * x1
+  rows = jnp.arange(N_ROWS)
+  not_t = ~(lp.has_t & (rows == lp.t_row))
+  art = layout.is_art_index(lp.basis)
+  now_neg = x < -tol
+  dec = (x <= tol) & (x1 < -tol)
+  art_off = (jnp.abs(x) > tol) | (jnp.abs(x1) > tol)
+  violated = not_t & jnp.where(art, art_off, now_neg | dec)
+  # Direction: +1 if the basic value must increase, -1 if it must decrease.
+  lead = jnp.where(jnp.abs(x) > tol, x, x1)
+  s = jnp.where(art & (lead > 0), -1.0, 1.0).astype(T.dtype)
+  score = jnp.where(now_neg | (art & (jnp.abs(x) > tol)), 1.0 + jnp.abs(x), jnp.abs(x1) / (1.0 + jnp.abs(x1)))
+  r_dantzig = jnp.argmax(jnp.where(violated, score, -1.0)).astype(jnp.int32)
+  r_bland = jnp.argmin(jnp.where(violated, lp.basis, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
+  r = jnp.where(bland, r_bland, r_dantzig)
+  any_out = jnp.any(violated)
+  er = (rows == r).astype(T.dtype)
+  row = (er @ T[:N_ROWS]) * jnp.sum(er * s)
+  d = jnp.maximum(T[ROW_D2], 0.0)
+  elig = layout.is_lam() & (row < -tol)
+  ratio = jnp.where(elig, d / jnp.where(elig, -row, 1.0), jnp.inf)
+  rmin = jnp.min(ratio)
+  ties = elig & (ratio <= rmin + tol)
+  j_dantzig = jnp.argmax(jnp.where(ties, jnp.abs(row), -1.0)).astype(jnp.int32)
+  j = jnp.where(bland, _first(ties), j_dantzig)
+  any_in = jnp.any(elig)
+  return Choice(
+      found=any_out & any_in,
+      r=r,
+      j=j,
+      done=~any_out,
+      fail=any_out & ~any_in,
+      degenerate=rmin <= tol,
+  )
+
+
+def apply(lp: LP, choice_r, choice_j, do) -> LP:
+  """Pivots where ``do`` holds and records the new basic column."""
+  T = jnp.where(do, pivot(lp.T, choice_r, choice_j), lp.T)
+  basis = jnp.where(do & (jnp.arange(N_ROWS) == choice_r), choice_j, lp.basis).astype(jnp.int32)
+  return lp._replace(T=T, basis=basis)
+
+
+def phase1_infeasibility(lp: LP, layout: Layout, theta) -> jax.Array:
+  """Sum of the basic artificials' values (0 iff the basis is feasible)."""
+  x = rhs(lp.T, layout, theta)
+  return jnp.sum(jnp.where(layout.is_art_index(lp.basis), jnp.abs(x), 0.0))
+
+
+def t_value(lp: LP, layout: Layout):
+  """``(beta, gamma)`` with ``t* = beta + gamma * theta`` on the current basis."""
+  er = (jnp.arange(N_ROWS) == lp.t_row).astype(lp.T.dtype)
+  return er @ lp.T[:N_ROWS, layout.col_rhs0], er @ lp.T[:N_ROWS, layout.col_rhs1]
+
+
+def piece_end(lp: LP, layout: Layout, theta, tol, max_theta):
+  """Right end of the interval of ``theta`` on which the basis stays primal feasible.
+
+  Returns ``(theta_bar, row)``: the first ``theta >= theta`` where a basic value
+  hits 0 (eq. 29), and the blocking row (``-1`` if none: ``max_theta``).
+  """
+  T = lp.T
+  x0 = T[:N_ROWS, layout.col_rhs0]
+  x1 = T[:N_ROWS, layout.col_rhs1]
+  rows = jnp.arange(N_ROWS)
+  not_t = ~(lp.has_t & (rows == lp.t_row))
+  art = layout.is_art_index(lp.basis)
+  dec = not_t & jnp.where(art, jnp.abs(x1) > tol, x1 < -tol)
+  hit = jnp.where(art, theta, -x0 / jnp.where(dec, x1, -1.0))
+  hit = jnp.where(dec, jnp.maximum(hit, theta), jnp.inf)
+  row = jnp.argmin(hit).astype(jnp.int32)
+  end = jnp.min(hit)
+  return jnp.minimum(end, max_theta), jnp.where(jnp.isfinite(end), row, -1)

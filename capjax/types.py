@@ -1,0 +1,195 @@
+"""The pytrees that flow through capjax.
+
+Every array field documents its meaning, its unit and its shape. Leading batch
+dimensions are written ``...``; ``K`` is the contact-point capacity.
+
+Data flows one way: a state (from random scenarios or an MJX rollout) becomes a
+:class:`CentroidalState`, the engine (:func:`capjax.capturability`) turns it into
+a :class:`Result`, and tools above read results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+
+
+def _pytree(cls):
+  """Registers a frozen dataclass as a pytree whose every field is a leaf."""
+  cls = dataclasses.dataclass(frozen=True)(cls)
+  fields = [f.name for f in dataclasses.fields(cls)]
+  return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+class Status(enum.IntEnum):
+  """How the capturability algorithm ended for one state (``Result.status``).
+
+  The names follow the decision tree of Fig. 3 of the paper.
+  """
+
+  #: C1: the minimum acceleration became non-negative with a non-negative slope
+  #: while the CoM still moved: it can no longer decelerate. Not capturable.
+  C1 = 1
+  #: C2: no feasible CoM acceleration at the current position (the right end of
+  #: the (alpha, ddalpha) polygon, or no contact force at all). Not capturable.
+  C2 = 2
+  #: C3.1: the CoM stopped inside the static-equilibrium interval. Capturable.
+  C3_1 = 3
+  #: C3.2.1: max-deceleration stopped the CoM before the static interval, but
+  #: the max-acceleration trajectory reaches it. Capturable.
+  C3_2_1 = 4
+  #: C3.2.2: even max-acceleration stops before the static interval. Not
+  #: capturable.
+  C3_2_2 = 5
+  #: C3.3: the CoM stopped beyond the static interval (e.g. hanging below the
+  #: contacts). The paper leaves this case unhandled; capjax reports
+  #: ``capturable=False`` for it. Check the status before trusting the label.
+  C3_3 = 6
+  #: The deceleration along the velocity is unbounded (the velocity points into
+  #: the support): the CoM stops at once, and the start is statically
+  #: balanced. Capturable, margin = ``Config.max_margin``.
+  UNBOUNDED_DECELERATION = 7
+  #: Zero CoM velocity: ``capturable`` says whether the CoM is in static
+  #: equilibrium. Margin 0.
+  ZERO_VELOCITY = 8
+  #: The CoM stopped, but no point of its line of motion is in static
+  #: equilibrium. Not capturable.
+  NO_STATIC_REGION = 9
+  #: The pivot or step cap of ``Config`` was reached before a verdict. Not
+  #: capturable (the label is unknown); outputs are finite.
+  MAX_ITERATIONS = 10
+  #: The input was not finite, had mu <= 0 or no active contact.
+  INVALID_INPUT = 11
+
+
+@_pytree
+class Contacts:
+  """Contact points with linearized Coulomb friction cones.
+
+  Attributes:
+    points: ``(..., K, 3)`` contact positions in the world frame [m].
+    normals: ``(..., K, 3)`` contact normals, pointing from the environment into
+      the robot. Normalized by the engine.
+    mu: ``(..., K)`` friction coefficients [-].
+    mask: ``(..., K)`` bool; ``False`` slots are ignored, so a fixed capacity ``K``
+      can hold a varying number of real contacts.
+    tangents: ``(..., K, 3)`` or ``None``: the first tangent direction of each
+      contact, used to orient its friction pyramid. ``None`` selects the
+      paper's world-fixed rule (see :mod:`capjax.cones`).
+  """
+
+  points: jax.Array
+  normals: jax.Array
+  mu: jax.Array
+  mask: jax.Array
+  tangents: Optional[jax.Array] = None
+
+  @property
+  def capacity(self) -> int:
+    """K, the number of contact slots."""
+    return self.points.shape[-2]
+
+
+def make_contacts(points, normals, mu=0.5, mask=None, tangents=None) -> Contacts:
+  """Builds :class:`Contacts`, broadcasting a scalar ``mu`` and a missing ``mask``."""
+  points = jnp.asarray(points)
+  normals = jnp.asarray(normals, dtype=points.dtype)
+  shape = points.shape[:-1]
+  mu = jnp.broadcast_to(jnp.asarray(mu, dtype=points.dtype), shape)
+  mask = jnp.ones(shape, bool) if mask is None else jnp.broadcast_to(jnp.asarray(mask, bool), shape)
+  if tangents is not None:
+    tangents = jnp.asarray(tangents, dtype=points.dtype)
+  return Contacts(points=points, normals=normals, mu=mu, mask=mask, tangents=tangents)
+
+
+@_pytree
+class CentroidalState:
+  """The point-mass state that the engine judges.
+
+  Attributes:
+    com: ``(..., 3)`` centre-of-mass position in the world frame [m].
+    com_vel: ``(..., 3)`` centre-of-mass velocity [m/s].
+    mass: ``(...)`` total mass [kg]. The point-mass verdict does not depend on it
+      (forces scale with it); it is carried for force outputs and checks.
+    contacts: the :class:`Contacts` of the state, leading dims ``...``.
+  """
+
+  com: jax.Array
+  com_vel: jax.Array
+  mass: jax.Array
+  contacts: Contacts
+
+
+@_pytree
+class Result:
+  """What :func:`capjax.capturability` returns for each state.
+
+  Attributes:
+    capturable: ``(...)`` bool: can the CoM stop without moving the contacts?
+    margin: ``(...)`` the capturability margin of Section III-D. Capturable:
+      ``-ddalpha_min`` at the stop [m/s^2], >= 0 (``Config.max_margin`` for
+      unbounded deceleration). Not capturable: ``-dalpha`` at termination
+      [m/s], <= 0. ``0`` for ZERO_VELOCITY, C3.2.2, C3.3, NO_STATIC_REGION,
+      MAX_ITERATIONS and INVALID_INPUT.
+    status: ``(...)`` int32, a :class:`Status` value.
+    alpha_end: ``(...)`` distance travelled along the initial velocity
+      direction ``v`` when the algorithm ended [m].
+    dalpha_end: ``(...)`` speed along ``v`` when it ended [m/s].
+    final_com: ``(..., 3)`` ``com + alpha_end * v`` [m].
+    final_com_vel: ``(..., 3)`` ``dalpha_end * v`` [m/s].
+    stop_time: ``(...)`` time from the initial state to the end [s].
+    s_min, s_max: ``(...)`` the static-equilibrium interval along ``v`` [m]
+      (Appendix A), +-``Config.max_alpha`` where unbounded. Only computed when
+      the CoM stopped (C3); ``0`` otherwise.
+    n_pivots: ``(...)`` int32 simplex pivots spent on this state.
+    n_pieces: ``(...)`` int32 linear pieces integrated.
+  """
+
+  capturable: jax.Array
+  margin: jax.Array
+  status: jax.Array
+  alpha_end: jax.Array
+  dalpha_end: jax.Array
+  final_com: jax.Array
+  final_com_vel: jax.Array
+  stop_time: jax.Array
+  s_min: jax.Array
+  s_max: jax.Array
+  n_pivots: jax.Array
+  n_pieces: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+  """Static settings of the engine (hashable: a jit static argument).
+
+  Attributes:
+    max_iterations: cap on the engine's loop: each iteration is one simplex
+      pivot or one integrated linear piece. A state that needs more ends with
+      ``Status.MAX_ITERATIONS``.
+    zero_velocity_tol: speeds at or below this [m/s] count as zero velocity.
+    feasibility_tol: primal / dual feasibility tolerance of the simplex,
+      relative to the problem scale (|g|). ``None``: 1e-9 in float64, 1e-5 in
+      float32.
+    max_margin: the margin reported for unbounded deceleration [m/s^2].
+    max_alpha: stands for an unbounded end of a linear piece or of the static
+      interval [m].
+    bland_after: consecutive degenerate pivots after which the pivot rule
+      switches from Dantzig's to Bland's (anti-cycling).
+  """
+
+  max_iterations: int = 120
+  zero_velocity_tol: float = 1e-9
+  feasibility_tol: Optional[float] = None
+  max_margin: float = 1e3
+  max_alpha: float = 1e6
+  bland_after: int = 4
+
+  def tol(self, dtype: Any) -> float:
+    if self.feasibility_tol is not None:
+      return self.feasibility_tol
+    return 1e-9 if jnp.dtype(dtype) == jnp.float64 else 1e-5
