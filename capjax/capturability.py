@@ -1,25 +1,24 @@
 """Algorithms 1-2 of the paper: the walk along alpha, the static interval, the margin.
 
-One state is judged by a single loop with a fixed cap (``Config.max_iterations``)
-whose every iteration is either one simplex pivot or one event of the
-algorithm (an LP became optimal / infeasible / unbounded, a linear piece was
-integrated). The loop carries a ``_State`` pytree, in the manner of MJX's
-solver; ``vmap`` turns it into one program for a batch, and a lane that has
-finished simply idles while the others go on.
+A batch is judged in up to four stages, each a ``while_loop`` with a fixed cap
+(``Config.max_iterations``) over a carry pytree, in the manner of MJX's solver.
+Every iteration of a stage does, for every state still running, one simplex
+pivot or one event of the algorithm, through a ``vmap``-ped per-state body;
+a state that has finished idles. A stage that no state of the batch needs
+is skipped (``lax.cond``).
 
-The sequence of LP "jobs" of one state:
-
-* ``WALK_MIN``: two-phase simplex for LP (25) at ``alpha = 0``, then pieces of
-  ``ddalpha_min`` integrated in closed form, the basis repaired by dual-simplex
-  pivots at each breakpoint. Ends in C1, C2, or a stop at ``alpha_zv`` (C3); an
-  unbounded LP means an immediate stop at ``alpha = 0``.
-* ``STATIC``: after a stop, ``s_min`` then ``s_max`` (Appendix A) from one tableau
-  (minimize, then flip the objective and continue). Decides C3.1 / C3.2 / C3.3.
-* ``WALK_MAX`` (C3.2 only): Algorithm 2, ``ddalpha_max`` from ``alpha = 0`` towards
-  ``s_min``.
-* ``MARGIN`` (C3.2.1 only): the walk-min tableau saved at the stop, repaired to
-  ``alpha = s_min`` by dual pivots, gives the margin ``-ddalpha_min(s_min)``.
-* ``FEAS`` (zero velocity): phase 1 alone: is the CoM in static equilibrium?
+1. **Walk** (Algorithm 1): two-phase simplex for LP (25) at ``alpha = 0``, then
+   the pieces of ``ddalpha_min`` integrated in closed form (:mod:`capjax.integrate`),
+   the basis repaired by dual-simplex pivots at each breakpoint (warm start).
+   Ends in C1, C2, or a stop at ``alpha_zv`` (C3); an unbounded LP means the CoM
+   stops at once.
+2. **Static** (Appendix A): after a stop, ``s_min`` then ``s_max`` from one
+   tableau (minimize, flip the objective, go on). Zero-velocity states run
+   phase 1 of the static LP at ``alpha = 0`` here. Decides C3.1 / C3.2 / C3.3.
+3. **Walk back** (C3.2 only, Algorithm 2): ``ddalpha_max`` from ``alpha = 0`` up to
+   ``s_min``.
+4. **Margin** (C3.2.1 only): the stage-1 tableau, repaired to ``alpha = s_min`` by
+   dual pivots, gives ``-ddalpha_min(s_min)``.
 
 All LPs are built in units where ``|g| = 1`` and with moments about the initial
 CoM, so every tableau entry is O(1) and the result does not depend on where
@@ -37,42 +36,40 @@ import jax.numpy as jnp
 from capjax import cones, integrate, simplex
 from capjax.types import CentroidalState, Config, Contacts, Result, Status
 
-WALK_MIN, STATIC, WALK_MAX, MARGIN, FEAS = range(5)
 PRIMAL1, PRIMAL2, DUAL = range(3)
 
-
-class _Problem(NamedTuple):
-  """The per-state data the loop reads (normalized units)."""
-
-  g: jax.Array  # |g| [m/s^2]
-  dalpha0: jax.Array  # initial speed [m/s]
-  lp_walk: simplex.LP  # LP (25) at alpha = 0, sigma = +1
-  lp_static: simplex.LP  # Appendix A, sigma = +1
+# Internal outcomes of a walk (0 = running).
+_RUN, _C1, _C2, _STOP, _UNBOUNDED, _TIMEOUT = range(6)
 
 
-class _State(NamedTuple):
+class _Walk(NamedTuple):
+  """Per-state carry of a walk along alpha (Algorithms 1 and 2)."""
+
   lp: simplex.LP
-  lp_saved: simplex.LP  # walk-min tableau at the stop (for MARGIN)
-  job: jax.Array
-  mode: jax.Array
-  theta: jax.Array
-  sigma: jax.Array  # objective sign of the current job
+  mode: jax.Array  # PRIMAL1, PRIMAL2 or DUAL
+  alpha: jax.Array  # position along v, also the LP parameter theta [m]
+  dalpha: jax.Array  # speed along v [m/s]
+  time: jax.Array  # elapsed time [s]
+  acc: jax.Array  # ddalpha at the stop [m/s^2] (set with _STOP)
   degen: jax.Array  # consecutive degenerate pivots
-  alpha: jax.Array
-  dalpha: jax.Array
-  time: jax.Array
-  alpha_zv: jax.Array
-  unbounded: jax.Array
-  margin_stop: jax.Array
-  s_min: jax.Array
-  s_max: jax.Array
-  status: jax.Array
-  margin: jax.Array
-  alpha_end: jax.Array
-  dalpha_end: jax.Array
-  stop_time: jax.Array
+  out: jax.Array  # outcome, _RUN while running
   n_pivots: jax.Array
   n_pieces: jax.Array
+  n_iter: jax.Array
+
+
+class _Static(NamedTuple):
+  """Per-state carry of the static-interval LP (Appendix A)."""
+
+  lp: simplex.LP
+  mode: jax.Array  # PRIMAL1 or PRIMAL2
+  sigma: jax.Array  # +1 while minimizing alpha, -1 while maximizing
+  s_min: jax.Array
+  s_max: jax.Array
+  feasible: jax.Array  # phase 1 found a static point
+  done: jax.Array
+  degen: jax.Array
+  n_pivots: jax.Array
   n_iter: jax.Array
 
 
@@ -80,215 +77,271 @@ def _select(pred, a, b):
   return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
-def _solve_one(com, com_vel, contacts: Contacts, gravity, invalid, config: Config) -> Result:
-  """Judges one state (unbatched; ``capturability`` vmaps it)."""
+class _Ctx(NamedTuple):
+  """Static numbers shared by the per-state bodies."""
+
+  layout: simplex.Layout
+  tol: float
+  max_alpha: float
+  bland_after: int
+
+
+def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
+  """One pivot or one event of a walk; ``target`` caps alpha (``s_min`` for Algorithm 2)."""
+  lay, tol = ctx.layout, ctx.tol
+  lp = w.lp
+  bland = w.degen >= ctx.bland_after
+  i32 = lambda x: jnp.asarray(x, jnp.int32)
+  # Phase 1, phase 2 and the dual repair are priced together so that a state
+  # can pass from one to the next within an iteration.
+  pc1 = simplex.primal_choice(lp, lay, simplex.ROW_D1, w.alpha, bland, tol)
+  p1 = w.mode == PRIMAL1
+  p1_end = p1 & pc1.done
+  feasible = simplex.phase1_infeasibility(lp, lay, w.alpha) <= 10 * tol
+  infeasible = p1 & (pc1.fail | (pc1.done & ~feasible))
+  in_p2 = (w.mode == PRIMAL2) | (p1_end & feasible)
+  pc2 = simplex.primal_choice(lp, lay, simplex.ROW_D2, w.alpha, bland, tol)
+  unbounded = in_p2 & pc2.fail
+  in_dual = (w.mode == DUAL) | (in_p2 & pc2.done)
+  dc = simplex.dual_choice(lp, lay, w.alpha, bland, tol)
+  infeasible = infeasible | (in_dual & dc.fail)
+  ready = in_dual & dc.done
+
+  use1 = p1 & pc1.found
+  use2 = in_p2 & pc2.found
+  used = in_dual & dc.found
+  r = jnp.where(use1, pc1.r, jnp.where(use2, pc2.r, dc.r))
+  j = jnp.where(use1, pc1.j, jnp.where(use2, pc2.j, dc.j))
+  do = use1 | use2 | used
+  degenerate = jnp.where(use1, pc1.degenerate, jnp.where(use2, pc2.degenerate, dc.degenerate))
+  mode = jnp.where(use1, PRIMAL1, jnp.where(use2, PRIMAL2, DUAL))
+
+  # The event: integrate the current piece of ddalpha_min / ddalpha_max.
+  beta_n, gamma_n = simplex.t_value(lp, lay)
+  a0 = g_norm * (beta_n + gamma_n * w.alpha)  # ddalpha at the start of the piece [m/s^2]
+  gamma = g_norm * gamma_n  # its slope [1/s^2]
+  end, _ = simplex.piece_end(lp, lay, w.alpha, tol, ctx.max_alpha)
+  if is_min:
+    # Algorithm 1, C1: the deceleration is gone for good, now or at alpha_star.
+    c1_now = (gamma >= 0) & (a0 >= -tol * g_norm)
+    trunc = (gamma > 0) & (a0 < 0)
+    alpha_star = w.alpha - a0 / jnp.where(trunc, gamma, 1.0)
+    c1_end = trunc & (alpha_star <= end)
+    end_eff = jnp.where(c1_end, alpha_star, end)
+  else:
+    # Algorithm 2 succeeds once alpha reaches s_min.
+    c1_now = jnp.zeros((), bool)
+    c1_end = target <= end
+    end_eff = jnp.minimum(end, target)
+  p = integrate.piece(w.dalpha, a0, gamma, jnp.maximum(end_eff - w.alpha, 0.0))
+  alpha1 = w.alpha + p.du
+  # C1 / reaching s_min at the end of the piece; no stop and no end at all
+  # cannot happen in exact arithmetic: call it divergence (C1).
+  at_end = ~p.stopped & (c1_end | (end_eff >= ctx.max_alpha))
+  step_out = jnp.where(c1_now, _C1, jnp.where(p.stopped, _STOP, jnp.where(at_end, _C1, _RUN)))
+  stepped = w._replace(
+      alpha=jnp.where(c1_now, w.alpha, alpha1),
+      dalpha=jnp.where(c1_now, w.dalpha, p.dalpha),
+      time=jnp.where(c1_now, w.time, w.time + p.dt),
+      acc=a0 + gamma * p.du,
+      mode=i32(DUAL),
+      out=i32(step_out),
+      n_pieces=w.n_pieces + (~c1_now).astype(jnp.int32),
+  )
+  pivoted = w._replace(lp=simplex.apply(lp, r, j, do), mode=i32(mode), n_pivots=w.n_pivots + 1,
+                       degen=jnp.where(degenerate, w.degen + 1, 0))
+  ended = w._replace(out=i32(jnp.where(unbounded, _UNBOUNDED, _C2)))
+  out = _select(do, pivoted, _select(unbounded | infeasible, ended, _select(ready, stepped, w)))
+  return out._replace(n_iter=w.n_iter + 1)
+
+
+def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
+  """One pivot or event of the static-interval LP (min alpha, then max alpha)."""
+  lay, tol = ctx.layout, ctx.tol
+  lp = s.lp
+  bland = s.degen >= ctx.bland_after
+  p1 = s.mode == PRIMAL1
+  pc = simplex.primal_choice(lp, lay, jnp.where(p1, simplex.ROW_D1, simplex.ROW_D2), 0.0, bland, tol)
+  feasible = simplex.phase1_infeasibility(lp, lay, 0.0) <= 10 * tol
+  p1_end = p1 & pc.done
+  p2_end = ~p1 & (pc.done | pc.fail)
+  beta_n, _ = simplex.t_value(lp, lay)
+  lo = s.sigma > 0
+  bound = jnp.where(pc.done & lp.has_t, beta_n, jnp.where(lo, -ctx.max_alpha, ctx.max_alpha))
+  flip = p2_end & lo
+  T = lp.T.at[simplex.ROW_D2].multiply(jnp.where(flip, -1.0, 1.0))
+  do = pc.found
+  lp2 = simplex.apply(lp._replace(T=T), pc.r, pc.j, do)
+  done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo) | (p1 & pc.fail)
+  return s._replace(
+      lp=lp2,
+      mode=jnp.where(p1_end & feasible, PRIMAL2, s.mode).astype(jnp.int32),
+      sigma=jnp.where(flip, -s.sigma, s.sigma),
+      s_min=jnp.where(p2_end & lo, bound, s.s_min),
+      s_max=jnp.where(p2_end & ~lo, bound, s.s_max),
+      feasible=jnp.where(p1_end, feasible & ~pc.fail, s.feasible),
+      done=s.done | done,
+      degen=jnp.where(do, jnp.where(pc.degenerate, s.degen + 1, 0), jnp.where(flip, 0, s.degen)),
+      n_pivots=s.n_pivots + do.astype(jnp.int32),
+      n_iter=s.n_iter + 1,
+  )
+
+
+def _new_walk(lp, speed, running) -> _Walk:
+  z = jnp.zeros_like(speed)
+  i0 = jnp.zeros(speed.shape, jnp.int32)
+  return _Walk(lp=lp, mode=i0 + PRIMAL1, alpha=z, dalpha=speed, time=z, acc=z, degen=i0,
+               out=jnp.where(running, _RUN, _C1).astype(jnp.int32), n_pivots=i0, n_pieces=i0, n_iter=i0)
+
+
+def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Config) -> Result:
+  """Judges a flat batch ``(B, ...)`` of states."""
   dt = com.dtype
   tol = config.tol(dt)
-  max_alpha = jnp.asarray(config.max_alpha, dt)
-  g_norm = jnp.sqrt(jnp.sum(gravity * gravity))
-  g_hat = gravity / g_norm
-  speed = jnp.sqrt(jnp.sum(com_vel * com_vel))
+  layout = simplex.Layout(4 * contacts.points.shape[-2])
+  ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after)
+  cap = config.max_iterations
+  g_norm = jnp.linalg.norm(gravity, axis=-1)
+  g_hat = gravity / g_norm[:, None]
+  speed = jnp.linalg.norm(com_vel, axis=-1)
   zero_vel = speed <= config.zero_velocity_tol
-  v = jnp.where(zero_vel, jnp.array([1.0, 0.0, 0.0], dt), com_vel / jnp.where(zero_vel, 1.0, speed))
+  ex = jnp.array([1.0, 0.0, 0.0], dt)
+  v = jnp.where(zero_vel[:, None], ex, com_vel / jnp.where(zero_vel, 1.0, speed)[:, None])
+  W = cones.wrench_matrix(contacts, com)  # (B, 6, N)
+  z3 = jnp.zeros_like(v)
+  b0 = jnp.concatenate([-g_hat, z3], -1)
+  b1 = jnp.concatenate([z3, jnp.cross(g_hat, v)], -1)
+  a_walk = -jnp.concatenate([v, z3], -1)
+  init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
+  B = com.shape[0]
+  zero = jnp.zeros(B, dt)
 
-  W = cones.wrench_matrix(contacts, com)
-  z3 = jnp.zeros(3, dt)
-  b0 = jnp.concatenate([-g_hat, z3])
-  b1 = jnp.concatenate([z3, jnp.cross(g_hat, v)])
-  a_walk = -jnp.concatenate([v, z3])
-  lp_walk = simplex.init(W, a_walk, b0, b1, 0.0, 1.0, tol)
-  lp_static = simplex.init(W, -b1, b0, jnp.zeros(6, dt), 0.0, 1.0, tol)
-  lp_feas = simplex.init(W, jnp.zeros(6, dt), b0, jnp.zeros(6, dt), 0.0, 1.0, tol)
-  layout = simplex.Layout(W.shape[1])
+  # Stage 1: Algorithm 1.
+  walk_on = ~invalid & ~zero_vel
+  lp_walk = init(W, a_walk, b0, b1, 0.0, 1.0, tol)
+  w = _run_walk(_new_walk(lp_walk, speed, walk_on), g_norm, zero + config.max_alpha, True, ctx, cap)
+  stopped = walk_on & ((w.out == _STOP) | (w.out == _UNBOUNDED))
 
-  zero = jnp.zeros((), dt)
-  i0 = jnp.zeros((), jnp.int32)
-  status0 = jnp.where(invalid, Status.INVALID_INPUT, 0).astype(jnp.int32)
-  st = _State(
-      lp=_select(zero_vel, lp_feas, lp_walk),
-      lp_saved=lp_walk,
-      job=jnp.where(zero_vel, FEAS, WALK_MIN).astype(jnp.int32),
-      mode=jnp.asarray(PRIMAL1, jnp.int32),
-      theta=zero,
-      sigma=jnp.ones((), dt),
-      degen=i0,
-      alpha=zero,
-      dalpha=jnp.where(zero_vel, 0.0, speed),
-      time=zero,
-      alpha_zv=zero,
-      unbounded=jnp.zeros((), bool),
-      margin_stop=zero,
-      s_min=zero,
-      s_max=zero,
-      status=status0,
-      margin=zero,
-      alpha_end=zero,
-      dalpha_end=zero,
-      stop_time=zero,
-      n_pivots=i0,
-      n_pieces=i0,
-      n_iter=i0,
-  )
+  # Stage 2: the static interval (and static equilibrium of zero-velocity states).
+  need_static = stopped | (zero_vel & ~invalid)
 
-  def finish(s: _State, status, margin, alpha_end, dalpha_end, stop_time) -> _State:
-    return s._replace(status=jnp.asarray(status, jnp.int32), margin=margin, alpha_end=alpha_end,
-                      dalpha_end=dalpha_end, stop_time=stop_time)
+  def static_stage(_):
+    a_static = jnp.where(zero_vel[:, None], 0.0, -b1)
+    lp = init(W, a_static, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)
+    i0 = jnp.zeros(B, jnp.int32)
+    s = _Static(lp=lp, mode=i0 + PRIMAL1, sigma=jnp.ones(B, dt), s_min=zero, s_max=zero,
+                feasible=jnp.zeros(B, bool), done=~need_static, degen=i0, n_pivots=i0, n_iter=i0)
+    return _run_static(s, zero_vel, ctx, cap)
 
-  def start(s: _State, lp, job, mode, theta) -> _State:
-    return s._replace(lp=lp, job=jnp.asarray(job, jnp.int32), mode=jnp.asarray(mode, jnp.int32),
-                      theta=jnp.asarray(theta, dt), degen=i0)
+  st = jax.lax.cond(jnp.any(need_static), static_stage, lambda _: _Static(
+      lp=lp_walk, mode=jnp.zeros(B, jnp.int32), sigma=jnp.ones(B, dt), s_min=zero, s_max=zero,
+      feasible=jnp.zeros(B, bool), done=jnp.ones(B, bool), degen=jnp.zeros(B, jnp.int32),
+      n_pivots=jnp.zeros(B, jnp.int32), n_iter=jnp.zeros(B, jnp.int32)), None)
+  static_timeout = need_static & ~st.done
+  alpha_zv = w.alpha
+  tol_a = tol * (1.0 + jnp.abs(alpha_zv))
+  in_s = st.feasible & (st.s_min - tol_a <= alpha_zv) & (alpha_zv <= st.s_max + tol_a)
+  beyond = st.feasible & (alpha_zv > st.s_max + tol_a)
+  c32 = stopped & st.done & st.feasible & ~in_s & ~beyond
 
-  def decide_static(s: _State) -> _State:
-    """C3.1 / C3.2 / C3.3 once ``s_min``, ``s_max`` are known."""
-    az = s.alpha_zv
-    tol_a = tol * (1.0 + jnp.abs(az))
-    in_s = (s.s_min - tol_a <= az) & (az <= s.s_max + tol_a)
-    ok = finish(s, jnp.where(s.unbounded, Status.UNBOUNDED_DECELERATION, Status.C3_1),
-                jnp.where(s.unbounded, config.max_margin, s.margin_stop), az, zero, s.time)
-    c33 = finish(s, Status.C3_3, zero, az, zero, s.time)
-    lp_max = lp_walk._replace(T=lp_walk.T.at[simplex.ROW_D2].multiply(-1.0))
-    c32 = start(s, lp_max, WALK_MAX, PRIMAL1, 0.0)._replace(sigma=-jnp.ones((), dt), alpha=zero, dalpha=speed,
-                                                           time=zero)
-    return _select(in_s, ok, _select(az > s.s_max, c33, c32))
+  # Stage 3: Algorithm 2 for C3.2.
+  def back_stage(_):
+    lp = init(W, a_walk, b0, b1, 0.0, -1.0, tol)
+    return _run_walk(_new_walk(lp, speed, c32), g_norm, st.s_min, False, ctx, cap)
 
-  def to_static(s: _State, alpha_zv, margin_stop, unbounded) -> _State:
-    s = s._replace(lp_saved=s.lp, alpha_zv=alpha_zv, margin_stop=margin_stop, unbounded=unbounded,
-                   alpha=alpha_zv, dalpha=zero)
-    return start(s, lp_static, STATIC, PRIMAL1, 0.0)._replace(sigma=jnp.ones((), dt))
+  wb = jax.lax.cond(jnp.any(c32), back_stage, lambda _: _new_walk(lp_walk, speed, jnp.zeros(B, bool)), None)
+  reached = c32 & ((wb.out == _C1) | (wb.out == _UNBOUNDED))  # _C1 here: reached s_min moving
+  c322 = c32 & (wb.out == _STOP)
 
-  def walk_step(s: _State) -> _State:
-    """Integrates the current linear piece of ddalpha_min (sigma=+1) or ddalpha_max (sigma=-1)."""
-    beta_n, gamma_n = simplex.t_value(s.lp, layout)
-    a0 = g_norm * (beta_n + gamma_n * s.alpha)  # ddalpha at the start of the piece [m/s^2]
-    gamma = g_norm * gamma_n
-    end, _ = simplex.piece_end(s.lp, layout, s.alpha, tol, max_alpha)
-    is_min = s.job == WALK_MIN
-    # Algorithm 1, C1: the deceleration is gone for good.
-    c1_now = is_min & (gamma >= 0) & (a0 >= -tol * g_norm)
-    trunc = is_min & (gamma > 0) & (a0 < 0)
-    alpha_star = s.alpha - a0 / jnp.where(trunc, gamma, 1.0)
-    c1_end = trunc & (alpha_star <= end)
-    # Algorithm 2 aims at s_min.
-    reach_s = ~is_min & (s.s_min <= end)
-    end_eff = jnp.where(c1_end, alpha_star, jnp.where(reach_s, s.s_min, end))
-    p = integrate.piece(s.dalpha, a0, gamma, jnp.maximum(end_eff - s.alpha, 0.0))
-    alpha1 = s.alpha + p.du
-    time1 = s.time + p.dt
-    s1 = s._replace(n_pieces=s.n_pieces + 1)
-    # Outcomes of a min-walk piece.
-    c1a = finish(s1, Status.C1, -s.dalpha, s.alpha, s.dalpha, s.time)
-    c1b = finish(s1, Status.C1, -p.dalpha, alpha1, p.dalpha, time1)
-    stop_min = to_static(s1._replace(time=time1), alpha1, -(a0 + gamma * p.du), jnp.zeros((), bool))
-    # Outcomes of a max-walk piece.
-    c322 = finish(s1, Status.C3_2_2, zero, alpha1, zero, time1)
-    to_margin = start(s1._replace(time=time1, alpha=s.s_min, dalpha=zero), s.lp_saved, MARGIN, DUAL, s.s_min)
-    to_margin = to_margin._replace(sigma=jnp.ones((), dt))
-    # Next piece: repair the basis just past the breakpoint.
-    diverged = end_eff >= max_alpha  # no stop and no end: cannot happen in exact arithmetic
-    nxt = s1._replace(alpha=alpha1, dalpha=p.dalpha, time=time1, theta=alpha1, mode=jnp.asarray(DUAL, jnp.int32))
-    nxt = _select(diverged, finish(s1, Status.C1, -p.dalpha, alpha1, p.dalpha, time1), nxt)
-    out_min = _select(c1_now, c1a, _select(p.stopped, stop_min, _select(c1_end, c1b, nxt)))
-    out_max = _select(p.stopped, c322, _select(reach_s, to_margin, nxt))
-    return _select(is_min, out_min, out_max)
+  # Stage 4: the margin -ddalpha_min(s_min) of C3.2.1, from stage 1's tableau.
+  def margin_stage(_):
+    m = w._replace(mode=jnp.full(B, DUAL, jnp.int32), alpha=st.s_min, out=jnp.where(reached, _RUN, _C1),
+                   n_iter=jnp.zeros(B, jnp.int32))
+    return _run_repair(m, ctx, cap)
 
-  def on_event(s: _State, pc: simplex.Choice, dc: simplex.Choice) -> _State:
-    """What the algorithm does when the simplex needs no pivot."""
-    p1_done = (s.mode == PRIMAL1) & pc.done
-    infeas_p1 = p1_done & (simplex.phase1_infeasibility(s.lp, layout, s.theta) > 10 * tol)
-    feasible = p1_done & ~infeas_p1
-    infeasible = infeas_p1 | ((s.mode == DUAL) & dc.fail) | ((s.mode == PRIMAL1) & pc.fail)
-    optimal = (s.mode == PRIMAL2) & pc.done
-    unbounded = (s.mode == PRIMAL2) & pc.fail
-    ready = (s.mode == DUAL) & dc.done
-    job = s.job
-    beta_n, gamma_n = simplex.t_value(s.lp, layout)
-    t_val = beta_n + gamma_n * s.theta
+  wm = jax.lax.cond(jnp.any(reached), margin_stage, lambda _: w, None)
+  beta_m, gamma_m = jax.vmap(simplex.t_value, in_axes=(0, None))(wm.lp, layout)
+  margin_32 = jnp.where(wm.out == _UNBOUNDED, config.max_margin, -g_norm * (beta_m + gamma_m * st.s_min))
 
-    # Phase 1 ended feasible.
-    feas_next = _select(job == FEAS, finish(s._replace(), Status.ZERO_VELOCITY, zero, zero, zero, zero),
-                        s._replace(mode=jnp.asarray(PRIMAL2, jnp.int32)))
-    feas_next = _select(job == FEAS, feas_next._replace(margin=zero), feas_next)
-
-    # Infeasible LP.
-    c2 = finish(s, Status.C2, -s.dalpha, s.alpha, s.dalpha, s.time)
-    inf_next = _select(
-        job == STATIC,
-        finish(s, Status.NO_STATIC_REGION, zero, s.alpha_zv, zero, s.time),
-        _select(job == FEAS, finish(s, Status.ZERO_VELOCITY, zero, zero, zero, zero),
-                _select(job == MARGIN, finish(s, Status.C3_2_1, zero, s.s_min, zero, s.time), c2)),
-    )
-
-    # Static interval: s_min, then flip the objective for s_max.
-    has_t = s.lp.has_t
-    flip_lp = s.lp._replace(T=s.lp.T.at[simplex.ROW_D2].multiply(-1.0))
-
-    def static_bound(s: _State, bounded) -> _State:
-      lo = s.sigma > 0
-      val = jnp.where(bounded & has_t, t_val, jnp.where(lo, -max_alpha, max_alpha))
-      after_min = s._replace(s_min=val, sigma=-s.sigma, lp=flip_lp, degen=i0)
-      return _select(lo, after_min, decide_static(s._replace(s_max=val)))
-
-    opt_next = _select(job == STATIC, static_bound(s, True), s._replace(mode=jnp.asarray(DUAL, jnp.int32)))
-    unb_next = _select(
-        job == STATIC,
-        static_bound(s, False),
-        _select(job == WALK_MIN, to_static(s, s.alpha, zero, jnp.ones((), bool)),
-                start(s._replace(alpha=s.s_min, dalpha=zero), s.lp_saved, MARGIN, DUAL, s.s_min)._replace(
-                    sigma=jnp.ones((), dt))),
-    )
-
-    margin_done = finish(s, Status.C3_2_1, -g_norm * t_val, s.s_min, zero, s.time)
-    ready_next = _select(job == MARGIN, margin_done, walk_step(s))
-
-    out = s
-    out = _select(feasible, feas_next, out)
-    out = _select(infeasible, inf_next, out)
-    out = _select(optimal, opt_next, out)
-    out = _select(unbounded, unb_next, out)
-    out = _select(ready, ready_next, out)
-    return out
-
-  def body(s: _State) -> _State:
-    running = s.status == 0
-    bland = s.degen >= config.bland_after
-    cost_row = jnp.where(s.mode == PRIMAL1, simplex.ROW_D1, simplex.ROW_D2)
-    pc = simplex.primal_choice(s.lp, layout, cost_row, s.theta, bland, tol)
-    dc = simplex.dual_choice(s.lp, layout, s.theta, bland, tol)
-    primal = s.mode != DUAL
-    found = jnp.where(primal, pc.found, dc.found)
-    r = jnp.where(primal, pc.r, dc.r)
-    j = jnp.where(primal, pc.j, dc.j)
-    degenerate = jnp.where(primal, pc.degenerate, dc.degenerate)
-    do = running & found
-    pivoted = s._replace(lp=simplex.apply(s.lp, r, j, do), n_pivots=s.n_pivots + 1,
-                         degen=jnp.where(degenerate, s.degen + 1, 0))
-    evented = on_event(s, pc, dc)
-    out = _select(do, pivoted, _select(running, evented, s))
-    return out._replace(n_iter=s.n_iter + running.astype(jnp.int32))
-
-  def cond(s: _State):
-    return (s.status == 0) & (s.n_iter < config.max_iterations)
-
-  st = jax.lax.while_loop(cond, body, st)
-  timed_out = st.status == 0
-  st = _select(timed_out, finish(st, Status.MAX_ITERATIONS, zero, st.alpha, st.dalpha, st.time), st)
-  capturable = (st.status == Status.C3_1) | (st.status == Status.C3_2_1) | (
-      st.status == Status.UNBOUNDED_DECELERATION) | ((st.status == Status.ZERO_VELOCITY) & ~st.lp.has_t & (
-          simplex.phase1_infeasibility(st.lp, layout, 0.0) <= 10 * tol) & (st.job == FEAS))
+  # Verdicts.
+  S = Status
+  status = jnp.select(
+      [invalid, zero_vel, w.out == _TIMEOUT, w.out == _C1, w.out == _C2, static_timeout, ~st.feasible, in_s,
+       beyond, (wb.out == _TIMEOUT) | (reached & (wm.out == _TIMEOUT)), reached, c322, wb.out == _C2],
+      [S.INVALID_INPUT, S.ZERO_VELOCITY, S.MAX_ITERATIONS, S.C1, S.C2, S.MAX_ITERATIONS, S.NO_STATIC_REGION,
+       jnp.where(w.out == _UNBOUNDED, S.UNBOUNDED_DECELERATION, S.C3_1), S.C3_3, S.MAX_ITERATIONS, S.C3_2_1,
+       S.C3_2_2, S.C2],
+      S.MAX_ITERATIONS).astype(jnp.int32)
+  capturable = ((status == S.C3_1) | (status == S.C3_2_1) | (status == S.UNBOUNDED_DECELERATION)
+                | ((status == S.ZERO_VELOCITY) & st.feasible))
+  margin = jnp.select(
+      [status == S.C1, status == S.C2, status == S.C3_1, status == S.UNBOUNDED_DECELERATION, status == S.C3_2_1],
+      [-w.dalpha, -jnp.where(c32, wb.dalpha, w.dalpha), -w.acc, jnp.full(B, config.max_margin, dt), margin_32],
+      0.0)
+  back = c32
+  alpha_end = jnp.where(status == S.C3_2_1, st.s_min, jnp.where(back, wb.alpha, w.alpha))
+  dalpha_end = jnp.where((status == S.C1) | (status == S.C2) | (status == S.MAX_ITERATIONS),
+                         jnp.where(back, wb.dalpha, w.dalpha), 0.0)
+  zero_out = invalid | zero_vel
+  alpha_end = jnp.where(zero_out, 0.0, alpha_end)
+  dalpha_end = jnp.where(zero_out, 0.0, dalpha_end)
+  stop_time = jnp.where(zero_out, 0.0, jnp.where(back, wb.time, w.time))
+  has_s = st.done & st.feasible & stopped
   return Result(
       capturable=capturable,
-      margin=st.margin,
-      status=st.status,
-      alpha_end=st.alpha_end,
-      dalpha_end=st.dalpha_end,
-      final_com=com + st.alpha_end * v,
-      final_com_vel=st.dalpha_end * v,
-      stop_time=st.stop_time,
-      s_min=st.s_min,
-      s_max=st.s_max,
-      n_pivots=st.n_pivots,
-      n_pieces=st.n_pieces,
+      margin=jnp.where(zero_out, 0.0, margin),
+      status=status,
+      alpha_end=alpha_end,
+      dalpha_end=dalpha_end,
+      final_com=com + alpha_end[:, None] * v,
+      final_com_vel=dalpha_end[:, None] * v,
+      stop_time=stop_time,
+      s_min=jnp.where(has_s, st.s_min, 0.0),
+      s_max=jnp.where(has_s, st.s_max, 0.0),
+      n_pivots=w.n_pivots + st.n_pivots + wb.n_pivots + jnp.where(reached, wm.n_pivots - w.n_pivots, 0),
+      n_pieces=w.n_pieces + wb.n_pieces,
   )
+
+
+def _masked_while(body, carry, running, cap):
+  """``while_loop`` of a per-state ``body`` (already vmapped) over states that run."""
+
+  def live(c):
+    return running(c) & (c.n_iter < cap)
+
+  def step(c):
+    on = live(c)
+    new = body(c)
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(on.reshape(on.shape + (1,) * (x.ndim - 1)), x, y), new, c)
+
+  c = jax.lax.while_loop(lambda c: jnp.any(live(c)), step, carry)
+  return c
+
+
+def _run_walk(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx, cap) -> _Walk:
+  body = jax.vmap(functools.partial(_walk_body, is_min=is_min, ctx=ctx))
+  w = _masked_while(lambda c: body(c, g_norm, target), w, lambda c: c.out == _RUN, cap)
+  return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
+
+
+def _run_static(s: _Static, feas_only, ctx: _Ctx, cap) -> _Static:
+  body = jax.vmap(functools.partial(_static_body, ctx=ctx))
+  return _masked_while(lambda c: body(c, feas_only), s, lambda c: ~c.done, cap)
+
+
+def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
+  """Dual-simplex pivots until the basis is optimal at ``w.alpha`` (no integration)."""
+  bland = w.degen >= ctx.bland_after
+  dc = simplex.dual_choice(w.lp, ctx.layout, w.alpha, bland, ctx.tol)
+  out = jnp.where(dc.done, _STOP, jnp.where(dc.fail, _C2, _RUN)).astype(jnp.int32)
+  return w._replace(lp=simplex.apply(w.lp, dc.r, dc.j, dc.found), out=out, n_pivots=w.n_pivots + dc.found,
+                    degen=jnp.where(dc.degenerate, w.degen + 1, 0), n_iter=w.n_iter + 1)
+
+
+def _run_repair(w: _Walk, ctx: _Ctx, cap) -> _Walk:
+  body = jax.vmap(functools.partial(_repair_body, ctx=ctx))
+  w = _masked_while(body, w, lambda c: c.out == _RUN, cap)
+  return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
 
 
 def _invalid(com, com_vel, contacts: Contacts, gravity):
@@ -309,8 +362,19 @@ def _invalid(com, com_vel, contacts: Contacts, gravity):
 def _capturability_flat(com, com_vel, contacts, gravity, config):
   invalid, com, com_vel, contacts = _invalid(com, com_vel, contacts, gravity)
   gravity = jnp.where(jnp.isfinite(gravity), gravity, jnp.array([0.0, 0.0, -9.81], gravity.dtype))
-  solve = functools.partial(_solve_one, config=config)
-  return jax.vmap(solve)(com, com_vel, contacts, gravity, invalid)
+  solve = functools.partial(_solve_batch, config=config)
+  args = (com, com_vel, contacts, gravity, invalid)
+  n = com.shape[0]
+  chunk = config.chunk_size
+  if chunk is None or n <= chunk:
+    return solve(*args)
+  # Chunks keep each while-loop's tableaux in cache and let a chunk stop at its
+  # own slowest state instead of the batch's.
+  pad = (-n) % chunk
+  padded = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]) if pad else x, args)
+  chunked = jax.tree_util.tree_map(lambda x: x.reshape((-1, chunk) + x.shape[1:]), padded)
+  out = jax.lax.map(lambda a: solve(*a), chunked)
+  return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)
 
 
 def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None, gravity=(0.0, 0.0, -9.81), *,

@@ -93,16 +93,19 @@ class LP(NamedTuple):
   has_t: jax.Array
 
 
-def pivot(T: jax.Array, r: jax.Array, j: jax.Array) -> jax.Array:
-  """Gauss-Jordan pivot of the whole tableau on element ``(r, j)``."""
-  rows = jnp.arange(T.shape[0])
-  er = (rows == r).astype(T.dtype)
-  col = T @ (jnp.arange(T.shape[1]) == j).astype(T.dtype)  # (8,)
-  prow = er @ T  # (n_cols,)
-  p = jnp.sum(col * er)
-  p = jnp.where(p == 0, 1.0, p)  # guarded: callers never pivot on zero
-  new_row = prow / p
-  return T - jnp.outer(col - er, new_row)
+def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True) -> jax.Array:
+  """Gauss-Jordan pivot of the whole tableau on element ``(r, j)`` (a no-op where ``do`` is False).
+
+  One fused pass over ``T``: the pivot column and row are read by indexing, and
+  ``do`` scales the rank-one update instead of selecting a whole tableau.
+  """
+  col = T[:, j]
+  prow = T[r, :]
+  p = col[r]
+  ok = jnp.asarray(do) & (p != 0)
+  scale = jnp.where(ok, 1.0 / jnp.where(p == 0, 1.0, p), 0.0)
+  er = (jnp.arange(T.shape[0]) == r).astype(T.dtype)
+  return T - jnp.outer(col - er, prow * scale)
 
 
 def rhs(T: jax.Array, layout: Layout, theta: jax.Array) -> jax.Array:
@@ -130,7 +133,7 @@ def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
   basis = layout.col_art + jnp.arange(N_ROWS, dtype=jnp.int32)
   r = jnp.argmax(jnp.abs(a)).astype(jnp.int32)
   has_t = jnp.abs(a[r]) > tol
-  T = jnp.where(has_t, pivot(T, r, layout.col_t), T)
+  T = pivot(T, r, layout.col_t, has_t)
   basis = jnp.where(has_t & (jnp.arange(N_ROWS) == r), layout.col_t, basis).astype(jnp.int32)
   # Flip rows (except t's) with negative rhs; their artificial column is e_i,
   # so flipping the artificial's sign with the row keeps it +e_i.
@@ -185,7 +188,7 @@ def primal_choice(lp: LP, layout: Layout, cost_row: int | jax.Array, theta, blan
   any_in = jnp.any(elig)
   j_dantzig = jnp.argmin(jnp.where(elig, d, jnp.inf)).astype(jnp.int32)
   j = jnp.where(bland, _first(elig), j_dantzig)
-  col = T[:N_ROWS] @ (jnp.arange(layout.n_cols) == j).astype(T.dtype)
+  col = T[:N_ROWS, j]
   x = jnp.maximum(rhs(T, layout, theta), 0.0)
   rows = jnp.arange(N_ROWS)
   not_t = ~(lp.has_t & (rows == lp.t_row))
@@ -238,8 +241,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   r_bland = jnp.argmin(jnp.where(violated, lp.basis, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
   r = jnp.where(bland, r_bland, r_dantzig)
   any_out = jnp.any(violated)
-  er = (rows == r).astype(T.dtype)
-  row = (er @ T[:N_ROWS]) * jnp.sum(er * s)
+  row = T[r] * s[r]
   d = jnp.maximum(T[ROW_D2], 0.0)
   elig = layout.is_lam() & (row < -tol)
   ratio = jnp.where(elig, d / jnp.where(elig, -row, 1.0), jnp.inf)
@@ -260,7 +262,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
 
 def apply(lp: LP, choice_r, choice_j, do) -> LP:
   """Pivots where ``do`` holds and records the new basic column."""
-  T = jnp.where(do, pivot(lp.T, choice_r, choice_j), lp.T)
+  T = pivot(lp.T, choice_r, choice_j, do)
   basis = jnp.where(do & (jnp.arange(N_ROWS) == choice_r), choice_j, lp.basis).astype(jnp.int32)
   return lp._replace(T=T, basis=basis)
 
@@ -273,8 +275,7 @@ def phase1_infeasibility(lp: LP, layout: Layout, theta) -> jax.Array:
 
 def t_value(lp: LP, layout: Layout):
   """``(beta, gamma)`` with ``t* = beta + gamma * theta`` on the current basis."""
-  er = (jnp.arange(N_ROWS) == lp.t_row).astype(lp.T.dtype)
-  return er @ lp.T[:N_ROWS, layout.col_rhs0], er @ lp.T[:N_ROWS, layout.col_rhs1]
+  return lp.T[lp.t_row, layout.col_rhs0], lp.T[lp.t_row, layout.col_rhs1]
 
 
 def piece_end(lp: LP, layout: Layout, theta, tol, max_theta):

@@ -180,6 +180,9 @@ class Config:
       interval [m].
     bland_after: consecutive degenerate pivots after which the pivot rule
       switches from Dantzig's to Bland's (anti-cycling).
+    chunk_size: states per sequential chunk of a large batch (``None``: the
+      whole batch at once). Small chunks keep the loop's data in cache on CPU;
+      accelerators want large ones.
   """
 
   max_iterations: int = 120
@@ -188,6 +191,7 @@ class Config:
   max_margin: float = 1e3
   max_alpha: float = 1e6
   bland_after: int = 4
+  chunk_size: Optional[int] = 256
 
   def tol(self, dtype: Any) -> float:
     if self.feasibility_tol is not None:

@@ -1,0 +1,340 @@
+"""The ``capjax`` command line.
+
+Subcommands:
+
+* ``capjax label``: generate random multi-contact states
+  (:func:`capjax.scenarios.random_multi_contact`), judge them with
+  :func:`capjax.capturability`, and write ``labels.npz`` + ``README.txt`` into
+  ``--out``, with a summary on stdout.
+
+Run ``capjax COMMAND --help`` for the options. :func:`main` takes the argument
+list (``sys.argv[1:]`` when ``None``) and returns the exit code; bad arguments
+end in argparse's usual error (exit status 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import json
+import math
+import re
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import jax
+import numpy as np
+
+import capjax
+from capjax import scenarios
+from capjax._progress import Progress
+from capjax.types import CentroidalState, Contacts, Result, Status
+
+GRAVITY = (0.0, 0.0, -9.81)
+QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
+
+
+# ---------------------------------------------------------------------------
+# Argument types: argparse turns their ArgumentTypeError into a usage error.
+# ---------------------------------------------------------------------------
+def _int_at_least(lo: int) -> Callable[[str], int]:
+  def parse(text: str) -> int:
+    try:
+      value = int(text)
+    except ValueError:
+      raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < lo:
+      raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
+    return value
+
+  parse.__name__ = "integer"  # argparse names the type in some messages
+  return parse
+
+
+def _positive_float(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+  if not (math.isfinite(value) and value > 0):
+    raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+  return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+  """The argument parser of ``capjax`` (one subparser per command)."""
+  parser = argparse.ArgumentParser(prog="capjax", description=__doc__.splitlines()[0])
+  parser.add_argument("--version", action="version", version=f"capjax {_version()}")
+  commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+  label = commands.add_parser(
+      "label", help="label random multi-contact states with their capturability",
+      description="Generate N random multi-contact states and label them with capjax.capturability. "
+      "Writes OUT/labels.npz (inputs and every Result field) and OUT/README.txt (what each key means).")
+  # No default on purpose: a later version runs a simulated humanoid when
+  # --contacts is not given; until then it means 2 (see _label).
+  label.add_argument("--contacts", type=int, choices=(2, 3, 4), default=None,
+                     help="number of rectangular contacts (4 corner points each) (default: 2)")
+  label.add_argument("--coplanar", action="store_true", help="all contacts flat on the ground z = 0")
+  label.add_argument("--n", type=_int_at_least(1), required=True, metavar="N", help="number of states")
+  label.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if needed)")
+  label.add_argument("--seed", type=_int_at_least(0), default=0, help="PRNG seed (default: 0)")
+  precision = label.add_mutually_exclusive_group()
+  precision.add_argument("--float32", dest="dtype", action="store_const", const="float32",
+                         help="generate and label in float32")
+  precision.add_argument("--float64", dest="dtype", action="store_const", const="float64",
+                         help="generate and label in float64 (default)")
+  label.add_argument("--batch", type=_int_at_least(1), default=10000, metavar="B",
+                     help="states per engine call; one compilation serves every chunk (default: 10000)")
+  label.add_argument("--mu", type=_positive_float, default=0.5, help="friction coefficient (default: 0.5)")
+  label.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                     help="progress bar on stderr: auto = only when stderr is a terminal (default: auto)")
+  label.set_defaults(func=_label, dtype="float64")
+  return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+  """Runs the ``capjax`` command line on ``argv`` and returns the exit code."""
+  argv = sys.argv[1:] if argv is None else list(argv)
+  args = build_parser().parse_args(argv)
+  args.argv = argv  # recorded in the outputs
+  return args.func(args)
+
+
+# ---------------------------------------------------------------------------
+# capjax label
+# ---------------------------------------------------------------------------
+@dataclasses.dataclass
+class LabelTiming:
+  """Wall-clock times of one ``label`` run [s]."""
+
+  generation: float = 0.0
+  first_chunk: float = 0.0  # includes the compilation
+  rest: float = 0.0  # the other chunks: compiled already
+  n_first: int = 0  # states in the first chunk
+  n_rest: int = 0
+  total: float = 0.0
+
+
+def _to_numpy(tree) -> dict:
+  """The fields of a flat dataclass pytree as NumPy arrays (``None`` fields dropped)."""
+  return {f.name: np.asarray(getattr(tree, f.name)) for f in dataclasses.fields(tree)
+          if getattr(tree, f.name) is not None}
+
+
+def flatten_state(state: CentroidalState) -> dict:
+  """The arrays of ``state`` under the ``labels.npz`` input keys."""
+  out = {k: v for k, v in _to_numpy(state).items() if k != "contacts"}
+  out.update(_to_numpy(state.contacts))
+  return out
+
+
+def label_arrays(inputs: dict, batch: int, progress: Optional[Progress] = None,
+                 timing: Optional[LabelTiming] = None) -> dict:
+  """Runs :func:`capjax.capturability` over ``inputs`` in chunks of ``batch`` states.
+
+  Every chunk has the same shape, so the engine compiles once: the last chunk
+  is padded to full size with copies of the last state, and the padding is
+  dropped from the outputs. (Copies of a state already in the batch cannot make
+  the vmapped loop, whose length is set by its slowest lane, run longer.)
+
+  Args:
+    inputs: NumPy arrays under the keys of :func:`flatten_state`, leading dim
+      ``N``.
+    batch: the chunk size; ``min(batch, N)`` is used.
+    progress: advanced by the number of real states of each chunk.
+    timing: if given, its ``first_chunk`` / ``rest`` fields are filled in.
+
+  Returns:
+    Every :class:`capjax.Result` field as a NumPy array with leading dim ``N``.
+  """
+  n = len(inputs["com"])
+  chunk = min(batch, n)
+  outputs = None
+  for start in range(0, n, chunk):
+    real = min(chunk, n - start)
+    idx = np.minimum(np.arange(start, start + chunk), n - 1)
+    x = {k: v[idx] for k, v in inputs.items()}
+    contacts = Contacts(points=x["points"], normals=x["normals"], mu=x["mu"], mask=x["mask"],
+                        tangents=x.get("tangents"))
+    t0 = time.perf_counter()
+    res = capjax.capturability(x["com"], x["com_vel"], contacts, x["mass"], GRAVITY)
+    res = _to_numpy(jax.block_until_ready(res))
+    elapsed = time.perf_counter() - t0
+    if outputs is None:
+      outputs = {k: np.empty((n,) + v.shape[1:], v.dtype) for k, v in res.items()}
+    for k, v in res.items():
+      outputs[k][start:start + real] = v[:real]
+    if timing is not None:
+      if start == 0:
+        timing.first_chunk, timing.n_first = elapsed, real
+      else:
+        timing.rest += elapsed
+        timing.n_rest += real
+    if progress is not None:
+      progress.update(real)
+  return outputs
+
+
+def status_names(status: np.ndarray) -> np.ndarray:
+  """The :class:`capjax.Status` name of each code (``"UNKNOWN"`` for any other value)."""
+  table = {int(s): s.name for s in Status}
+  return np.array([table.get(int(s), "UNKNOWN") for s in np.ravel(status)], dtype=str).reshape(np.shape(status))
+
+
+def summarize(outputs: dict, timing: LabelTiming) -> str:
+  """The summary table printed by ``capjax label``."""
+  n = len(outputs["status"])
+  names = outputs["status_name"]
+  lines = [f"{'status':<24}{'count':>10}{'share':>9}"]
+  for s in Status:
+    count = int(np.sum(names == s.name))
+    lines.append(f"{s.name:<24}{count:>10}{100.0 * count / n:>8.1f}%")
+  lines.append(f"{'total':<24}{n:>10}{100.0:>8.1f}%")
+  lines.append("")
+  header = "".join(f"{'min' if q == 0 else 'max' if q == 1 else f'{100 * q:g}%':>10}" for q in QUANTILES)
+  lines.append(f"{'margin quantiles':<28}{header}")
+  for title, sel in (("capturable [m/s^2]", outputs["capturable"]), ("not capturable [m/s]", ~outputs["capturable"])):
+    m = outputs["margin"][sel]
+    row = "".join(f"{q:>10.4g}" for q in np.quantile(m, QUANTILES)) if m.size else f"{'-':>10}" * len(QUANTILES)
+    lines.append(f"{f'{title} (n={m.size})':<28}{row}")
+  lines.append("")
+  lines.append(f"generation: {timing.generation:.2f} s")
+  lines.append(f"first chunk: {timing.n_first} states in {timing.first_chunk:.2f} s (includes compilation)")
+  if timing.n_rest:
+    lines.append(f"labelling: {timing.n_rest / timing.rest:,.0f} states/s ({timing.n_rest} states in "
+                 f"{timing.rest:.2f} s; excludes generation and the first chunk's compilation)")
+  else:
+    lines.append(f"labelling: {timing.n_first / timing.first_chunk:,.0f} states/s (a single chunk: this rate "
+                 "includes compilation; use a smaller --batch for a compiled-only rate)")
+  lines.append(f"total: {timing.total:.2f} s")
+  return "\n".join(lines)
+
+
+def _attribute_docs(cls) -> dict:
+  """``name -> text`` from the ``Attributes:`` section of a Google-style docstring.
+
+  ``capjax.types`` documents every field (meaning, shape, unit) there, so the
+  README is written from it rather than from a copy that could drift.
+  ``a, b: text`` entries document both names.
+  """
+  doc = inspect.cleandoc(cls.__doc__ or "")
+  section = doc.split("Attributes:", 1)[1] if "Attributes:" in doc else ""
+  docs, names = {}, []
+  for line in section.splitlines():
+    m = re.match(r"^  ([\w, ]+):\s(.*)$", line)
+    if m:
+      names = [s.strip() for s in m.group(1).split(",")]
+      for name in names:
+        docs[name] = m.group(2).strip()
+    elif line.startswith("    ") and names:
+      for name in names:
+        docs[name] += " " + line.strip()
+    elif line.strip():  # the section ended
+      break
+  return docs
+
+
+def _member_docs(enum_cls) -> dict:
+  """``name -> text`` of the ``#:`` comments above each member of an enum."""
+  docs, comment = {}, []
+  for line in inspect.getsource(enum_cls).splitlines():
+    line = line.strip()
+    if line.startswith("#:"):
+      comment.append(line[2:].strip())
+    elif (m := re.match(r"^(\w+)\s*=", line)) and comment:
+      docs[m.group(1)] = " ".join(comment)
+      comment = []
+  return docs
+
+
+def readme_text(arrays: dict, settings: dict) -> str:
+  """``README.txt`` for ``labels.npz``: every key with its dtype, shape and meaning."""
+  docs = {**_attribute_docs(CentroidalState), **_attribute_docs(Contacts), **_attribute_docs(Result)}
+  docs["status_name"] = "``(...)`` str: the :class:`capjax.Status` name of ``status`` (see below)."
+  docs["gravity"] = "``(3,)`` the gravity acceleration used [m/s^2]."
+  docs["settings"] = "``()`` str: JSON of the generation settings (the table at the top)."
+  n = settings["n"]
+  out = [
+      "labels.npz: zero-step capturability labels (capjax, after Del Prete, Tonneau & Mansard, T-RO 2018)",
+      "",
+      f"Produced by: {settings['command']}",
+      f"capjax {settings['capjax_version']}, jax {settings['jax_version']}",
+      "",
+      "Settings:",
+      *(f"  {k}: {v}" for k, v in settings.items() if k not in ("command", "capjax_version", "jax_version")),
+      "",
+      f"N = {n} states; K = contact-point slots (4 corners per rectangular contact). Shapes below are the",
+      "stored ones; in the descriptions (taken from capjax.types) '...' stands for the leading N.",
+      "Load with numpy.load('labels.npz'); no pickle is needed.",
+      "",
+      "Keys:",
+  ]
+  for key, value in arrays.items():
+    out.append(f"  {key}  {value.dtype}  {tuple(value.shape)}")
+    out.append(f"      {docs.get(key, '(undocumented)')}")
+  out += ["", "Status codes (status -> status_name):"]
+  member_docs = _member_docs(Status)
+  for s in Status:
+    out.append(f"  {int(s):>2} {s.name}: {member_docs.get(s.name, '')}")
+  return "\n".join(out) + "\n"
+
+
+def _version() -> str:
+  try:
+    from importlib.metadata import version
+    return version("capjax")
+  except Exception:  # not installed (running from a source tree)
+    return "unknown"
+
+
+def _label(args: argparse.Namespace) -> int:
+  """``capjax label``: generate, label, write, summarize."""
+  t_start = time.perf_counter()
+  n_contacts = 2 if args.contacts is None else args.contacts
+  float64 = args.dtype == "float64"
+  out_dir: Path = args.out
+  out_dir.mkdir(parents=True, exist_ok=True)
+  settings = {
+      "command": shlex.join(["capjax", *args.argv]),
+      "capjax_version": _version(),
+      "jax_version": jax.__version__,
+      "n": args.n,
+      "n_contacts": n_contacts,
+      "coplanar": args.coplanar,
+      "mu": args.mu,
+      "seed": args.seed,
+      "dtype": args.dtype,
+      "batch": args.batch,
+      "gravity": list(GRAVITY),
+      "generator": "capjax.scenarios.random_multi_contact(jax.random.PRNGKey(seed), n, n_contacts, coplanar, mu)",
+  }
+  timing = LabelTiming()
+  # float64 needs x64 from the creation of the first array on; the context
+  # restores the caller's setting (main() may be called in-process, e.g. by tests).
+  with jax.enable_x64(float64):
+    dtype = np.float64 if float64 else np.float32
+    t0 = time.perf_counter()
+    state = scenarios.random_multi_contact(jax.random.PRNGKey(args.seed), args.n, n_contacts,
+                                          coplanar=args.coplanar, mu=args.mu, dtype=dtype)
+    inputs = flatten_state(jax.block_until_ready(state))
+    timing.generation = time.perf_counter() - t0
+    enabled = {"auto": None, "always": True, "never": False}[args.progress]
+    with Progress(args.n, "label", unit="states", enabled=enabled) as bar:
+      outputs = label_arrays(inputs, args.batch, bar, timing)
+  outputs["status_name"] = status_names(outputs["status"])
+  arrays = {**inputs, "gravity": np.asarray(GRAVITY, dtype), **outputs, "settings": np.array(json.dumps(settings))}
+  np.savez_compressed(out_dir / "labels.npz", **arrays)
+  (out_dir / "README.txt").write_text(readme_text(arrays, settings))
+  timing.total = time.perf_counter() - t_start
+  print(summarize(outputs, timing))
+  print(f"wrote {out_dir / 'labels.npz'} and {out_dir / 'README.txt'}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,107 @@
+"""Tests of the ``capjax`` command line (capjax.cli) and its progress bar.
+
+``capjax label`` runs at a tiny size with ``--batch 8`` on 20 states, so that
+there are three chunks and the last one is padded; its saved outputs must be
+exactly what one direct :func:`capjax.capturability` call gives on the saved
+inputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import capjax
+from capjax import cli
+from capjax._progress import Progress
+
+N, BATCH = 20, 8
+INPUTS = ("com", "com_vel", "mass", "points", "normals", "mu", "mask")
+RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(capjax.Result))
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_label_matches_direct_call(tmp_path, capsys, dtype):
+  # float32 also forces the progress bar, which pytest's stderr (no TTY) would hide.
+  extra = ["--progress", "always"] if dtype == "float32" else []
+  code = cli.main(["label", "--contacts", "2", "--n", str(N), "--batch", str(BATCH), "--out", str(tmp_path),
+                   "--seed", "3", f"--{dtype}", *extra])
+  assert code == 0
+  captured = capsys.readouterr()
+  for text in ("C3_1", "margin quantiles", "states/s", "includes compilation", "total:"):
+    assert text in captured.out
+  if extra:
+    assert f"{N}/{N}" in captured.err and "\r" in captured.err
+
+  d = dict(np.load(tmp_path / "labels.npz"))
+  k = 8  # 2 contacts x 4 corners
+  shapes = {"com": (N, 3), "com_vel": (N, 3), "mass": (N,), "points": (N, k, 3), "normals": (N, k, 3),
+            "mu": (N, k), "mask": (N, k), "final_com": (N, 3), "final_com_vel": (N, 3), "status_name": (N,)}
+  for key in INPUTS + RESULT_FIELDS + ("status_name",):
+    assert d[key].shape == shapes.get(key, (N,)), key
+  for key in INPUTS + RESULT_FIELDS:
+    if d[key].dtype.kind == "f":
+      assert d[key].dtype == np.dtype(dtype), key
+      assert np.all(np.isfinite(d[key])), key
+  valid = {int(s) for s in capjax.Status}
+  assert set(d["status"].tolist()) <= valid
+  assert [capjax.Status(s).name for s in d["status"]] == d["status_name"].tolist()
+  assert json.loads(str(d["settings"]))["n"] == N
+
+  readme = (tmp_path / "README.txt").read_text()
+  for key in d:
+    assert f"  {key}  " in readme, key
+  assert "(undocumented)" not in readme
+
+  with jax.enable_x64(dtype == "float64"):
+    contacts = capjax.Contacts(points=d["points"], normals=d["normals"], mu=d["mu"], mask=d["mask"])
+    direct = capjax.capturability(d["com"], d["com_vel"], contacts, d["mass"])
+  for name in RESULT_FIELDS:
+    ref = np.asarray(getattr(direct, name))
+    assert ref.dtype == d[name].dtype, name
+    if ref.dtype.kind == "f":
+      # One batch of 20 vs chunks of 8: the same per-lane arithmetic, but XLA
+      # may vectorize two shapes differently; allow a few ulps.
+      np.testing.assert_allclose(d[name], ref, rtol=100 * np.finfo(ref.dtype).eps, atol=1e-12, err_msg=name)
+    else:
+      np.testing.assert_array_equal(d[name], ref, err_msg=name)
+
+
+@pytest.mark.parametrize("argv", [
+    ["label", "--n", "0", "--out", "x"],
+    ["label", "--n", "ten", "--out", "x"],
+    ["label", "--n", "5", "--out", "x", "--batch", "0"],
+    ["label", "--n", "5", "--out", "x", "--contacts", "5"],
+    ["label", "--n", "5", "--out", "x", "--mu", "-1"],
+    ["label", "--n", "5", "--out", "x", "--float32", "--float64"],
+    ["label", "--n", "5"],
+    [],
+])
+def test_bad_arguments_are_argparse_errors(argv, capsys):
+  with pytest.raises(SystemExit) as exc:
+    cli.main(argv)
+  assert exc.value.code == 2
+  assert "error:" in capsys.readouterr().err
+
+
+def test_progress_line_and_tty_rule():
+  t = [0.0]
+  out = io.StringIO()
+  with Progress(100, "label", unit="states", stream=out, enabled=True, min_interval=0.0, clock=lambda: t[0]) as bar:
+    t[0] = 5.0  # the first update (e.g. including a compilation) takes long ...
+    bar.update(10)
+    t[0] = 6.0  # ... the next 40 states take 1 s: the rate and ETA follow them
+    bar.update(40)
+    assert "50/100" in bar.line() and "50.0%" in bar.line() and "40.0 states/s" in bar.line()
+    assert "ETA 0:00:01" in bar.line()
+  text = out.getvalue()
+  assert text.startswith("\r") and text.endswith("\n")
+  silent = io.StringIO()  # StringIO is no TTY: nothing is drawn unless forced
+  with Progress(3, stream=silent) as bar:
+    bar.update(3)
+  assert silent.getvalue() == ""
