@@ -51,7 +51,6 @@ def _int_at_least(lo: int) -> Callable[[str], int]:
       raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
     return value
 
-  parse.__name__ = "integer"  # argparse names the type in some messages
   return parse
 
 
@@ -182,8 +181,13 @@ def label_arrays(inputs: dict, batch: int, progress: Optional[Progress] = None,
 
 def status_names(status: np.ndarray) -> np.ndarray:
   """The :class:`capjax.Status` name of each code (``"UNKNOWN"`` for any other value)."""
-  table = {int(s): s.name for s in Status}
-  return np.array([table.get(int(s), "UNKNOWN") for s in np.ravel(status)], dtype=str).reshape(np.shape(status))
+  status = np.asarray(status)
+  top = max(Status)
+  names = [s.name for s in Status] + ["UNKNOWN"]
+  table = np.full(top + 2, "UNKNOWN", dtype=f"<U{max(map(len, names))}")  # the last entry: out of range
+  for s in Status:
+    table[s] = s.name
+  return table[np.where((status >= 0) & (status <= top), status, top + 1)]
 
 
 def summarize(outputs: dict, timing: LabelTiming) -> str:

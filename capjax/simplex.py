@@ -230,7 +230,11 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   not_t = ~(lp.has_t & (rows == lp.t_row))
   art = layout.is_art_index(lp.basis)
   now_neg = x < -tol
-  dec = (x <= tol) & (x1 < -tol)
+  # Decreasing and blocking within a few ulps of theta (zero now, in
+  # particular): a piece shorter than the resolution of alpha would make no
+  # progress, and a longer one must be walked before this row may leave.
+  ulps = 4 * jnp.finfo(T.dtype).eps * (1.0 + jnp.abs(theta))
+  dec = (x1 < -tol) & (x <= -x1 * ulps)
   art_off = (jnp.abs(x) > tol) | (jnp.abs(x1) > tol)
   violated = not_t & jnp.where(art, art_off, now_neg | dec)
   # Direction: +1 if the basic value must increase, -1 if it must decrease.

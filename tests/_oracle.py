@@ -1,0 +1,32 @@
+"""Runs the float64 reference over many states, on all cores (spawned workers)."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+
+import numpy as np
+
+
+def _one(args):
+  from capjax.reference import reference_capturability
+
+  com, vel, pts, nrm, mu, mask = args
+  r = reference_capturability(com, vel, pts[mask], nrm[mask], mu[mask])
+  return r.status, r.capturable, r.margin, r.alpha_end, r.dalpha_end, r.stop_time
+
+
+def run_reference(com, com_vel, points, normals, mu, mask=None, processes=None):
+  """Reference results for a batch: dict of arrays (status as strings)."""
+  com, com_vel, points, normals, mu = map(np.asarray, (com, com_vel, points, normals, mu))
+  mask = np.ones(points.shape[:2], bool) if mask is None else np.asarray(mask)
+  mu = np.broadcast_to(mu, points.shape[:2])
+  jobs = [(com[i], com_vel[i], points[i], normals[i], mu[i], mask[i]) for i in range(len(com))]
+  processes = processes or min(os.cpu_count() or 1, 4)
+  if processes > 1 and len(jobs) > 50:
+    with mp.get_context("spawn").Pool(processes) as pool:
+      out = pool.map(_one, jobs, chunksize=max(1, len(jobs) // (8 * processes)))
+  else:
+    out = [_one(j) for j in jobs]
+  keys = ("status", "capturable", "margin", "alpha_end", "dalpha_end", "stop_time")
+  return {k: np.array([o[i] for o in out]) for i, k in enumerate(keys)}

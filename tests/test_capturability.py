@@ -1,0 +1,112 @@
+"""The engine against the float64 oracle, the outside test data, and its API contract."""
+
+import collections
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import capjax
+from capjax import Status, scenarios
+from capjax.reference import reference_capturability
+
+from conftest import N_RANDOM, SETTINGS
+from _oracle import run_reference
+
+# Oracle status names -> engine statuses.
+NAMES = {
+    "C1": Status.C1, "C2": Status.C2, "C3.1": Status.C3_1, "C3.2.1": Status.C3_2_1, "C3.2.2": Status.C3_2_2,
+    "C3.3": Status.C3_3, "UNBOUNDED_DECELERATION": Status.UNBOUNDED_DECELERATION,
+    "ZERO_VELOCITY": Status.ZERO_VELOCITY, "NO_STATIC_REGION": Status.NO_STATIC_REGION,
+}
+
+
+def _engine(state, dtype):
+  c = state.contacts
+  cast = lambda x: jnp.asarray(x, dtype)
+  contacts = capjax.Contacts(points=cast(c.points), normals=cast(c.normals), mu=cast(c.mu), mask=c.mask)
+  return jax.tree_util.tree_map(np.asarray, capjax.capturability(cast(state.com), cast(state.com_vel), contacts))
+
+
+def _near_boundary(state, i, label, rel):
+  """Does scaling the velocity of state i by 1 +- rel flip the oracle's label?"""
+  c = state.contacts
+  args = [np.asarray(x[i], np.float64) for x in (c.points, c.normals, c.mu)]
+  for f in (1 - rel, 1 + rel):
+    r = reference_capturability(np.asarray(state.com[i]), f * np.asarray(state.com_vel[i]), *args)
+    if r.capturable != label:
+      return True
+  return False
+
+
+@pytest.fixture(scope="module", params=list(SETTINGS))
+def random_case(request):
+  n_contacts, coplanar = SETTINGS[request.param]
+  key = jax.random.PRNGKey(1000 + n_contacts + 10 * coplanar)
+  state = scenarios.random_multi_contact(key, N_RANDOM, n_contacts, coplanar=coplanar)
+  c = state.contacts
+  ref = run_reference(state.com, state.com_vel, c.points, c.normals, c.mu)
+  return request.param, state, ref
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dtype,min_agree", [(jnp.float64, 0.999), (jnp.float32, 0.995)])
+def test_agrees_with_reference(random_case, dtype, min_agree):
+  name, state, ref = random_case
+  res = _engine(state, dtype)
+  n = len(ref["status"])
+  # Every state gets a status of the algorithm and finite outputs.
+  assert np.all(np.isin(res.status, [s.value for s in NAMES.values()])), collections.Counter(res.status.tolist())
+  for field in ("margin", "alpha_end", "dalpha_end", "stop_time", "final_com", "final_com_vel", "s_min", "s_max"):
+    assert np.all(np.isfinite(getattr(res, field))), field
+  agree = res.capturable == ref["capturable"]
+  rate = agree.mean()
+  bad = np.flatnonzero(~agree)
+  # A disagreement is acceptable only on the decision boundary: a relative
+  # change of the speed (1e-6 in float64) flips the oracle's own label.
+  rel = 1e-6 if dtype == jnp.float64 else 1e-3
+  off_boundary = [int(i) for i in bad if not _near_boundary(state, i, bool(ref["capturable"][i]), rel)]
+  print(f"{name} {jnp.dtype(dtype).name}: label agreement {rate:.5f} ({len(bad)} of {n} differ, "
+        f"{len(off_boundary)} away from the boundary)")
+  assert rate >= min_agree, (name, rate, bad[:20])
+  if dtype == jnp.float64:
+    assert not off_boundary, f"disagreements away from the boundary: {off_boundary}"
+    # Statuses and margins agree wherever the labels do.
+    status_ref = np.array([NAMES[s] for s in ref["status"]])
+    same = agree & (res.status == status_ref)
+    assert same.mean() >= min_agree, collections.Counter(zip(status_ref[~same].tolist(), res.status[~same].tolist()))
+    fin = same & np.isfinite(ref["margin"])
+    err = np.abs(res.margin - ref["margin"]) / np.maximum(np.abs(ref["margin"]), 1e-3)
+    worst = np.argsort(-np.where(fin, err, 0))[:5]
+    assert np.all(err[fin] <= 1e-6), [(int(i), res.margin[i], ref["margin"][i]) for i in worst]
+    unb = same & (status_ref == Status.UNBOUNDED_DECELERATION)
+    assert np.all(res.margin[unb] == capjax.Config().max_margin)
+    end_err = np.abs(res.alpha_end - ref["alpha_end"])[same]
+    assert np.all(end_err <= 1e-6 * np.maximum(1.0, np.abs(ref["alpha_end"][same])))
+
+
+@pytest.mark.parametrize("setting", list(SETTINGS))
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_outside_testdata(testdata, setting, dtype):
+  """States labelled by an independent method (cdd cone + numerical integration)."""
+  d = {k[len(setting) + 1:]: v for k, v in testdata.items() if k.startswith(setting + "_")}
+  cast = lambda x: jnp.asarray(x, dtype)
+  contacts = capjax.make_contacts(cast(d["points"]), cast(d["normals"]), cast(d["mu"])[:, None])
+  res = jax.tree_util.tree_map(np.asarray, capjax.capturability(cast(d["com"]), cast(d["com_vel"]), contacts,
+                                                                 cast(d["mass"])))
+  case_to_status = {"C1": Status.C1, "C2": Status.C2, "C3.1": Status.C3_1, "C3.3": Status.C3_3,
+                    "unbounded-decel": Status.UNBOUNDED_DECELERATION}
+  expected = np.array([case_to_status[c] for c in d["case"]])
+  match = res.status == expected
+  if dtype == jnp.float64:
+    assert match.all(), [(int(i), d["case"][i], Status(res.status[i]).name) for i in np.flatnonzero(~match)]
+  else:
+    assert match.mean() >= 0.98
+  labelled = d["label"] != "unhandled"
+  assert np.mean((res.capturable == (d["label"] == "capturable"))[labelled]) >= (1.0 if dtype == jnp.float64 else 0.98)
+  fin = match & np.isfinite(d["margin"])
+  rtol = 1e-6 if dtype == jnp.float64 else 2e-3
+  np.testing.assert_allclose(res.margin[fin], d["margin"][fin], rtol=rtol, atol=rtol * 1e-2)
+  np.testing.assert_allclose(res.alpha_end[fin], d["alpha_end"][fin], rtol=rtol, atol=rtol * 1e-2)
+  np.testing.assert_allclose(res.dalpha_end[fin], d["dalpha_end"][fin], rtol=rtol, atol=rtol * 1e-1)
