@@ -56,6 +56,14 @@ class _Walk(NamedTuple):
   n_pivots: jax.Array
   n_pieces: jax.Array
   n_iter: jax.Array
+  # The walk's discrete path, replayed differentiably (see _replay_walk):
+  bases: jax.Array  # (P, 6) int32 basis of each integrated piece
+  blocks: jax.Array  # (P,) int32 row whose basic value ends the piece
+  kinds: jax.Array  # (P,) int32 how the piece ended: _END_*
+
+
+# How an integrated piece ended.
+_END_BREAK, _END_STOP, _END_C1, _END_OTHER = range(4)
 
 
 class _Static(NamedTuple):
@@ -120,7 +128,7 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   beta_n, gamma_n = simplex.t_value(lp, lay)
   a0 = g_norm * (beta_n + gamma_n * w.alpha)  # ddalpha at the start of the piece [m/s^2]
   gamma = g_norm * gamma_n  # its slope [1/s^2]
-  end, _ = simplex.piece_end(lp, lay, w.alpha, tol, ctx.max_alpha)
+  end, block = simplex.piece_end(lp, lay, w.alpha, tol, ctx.max_alpha)
   if is_min:
     # Algorithm 1, C1: the deceleration is gone for good, now or at alpha_star.
     c1_now = (gamma >= 0) & (a0 >= -tol * g_norm)
@@ -139,20 +147,30 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   # cannot happen in exact arithmetic: call it divergence (C1).
   at_end = ~p.stopped & (c1_end | (end_eff >= ctx.max_alpha))
   step_out = jnp.where(c1_now, _C1, jnp.where(p.stopped, _STOP, jnp.where(at_end, _C1, _RUN)))
-  stepped = w._replace(
-      alpha=jnp.where(c1_now, w.alpha, alpha1),
-      dalpha=jnp.where(c1_now, w.dalpha, p.dalpha),
-      time=jnp.where(c1_now, w.time, w.time + p.dt),
-      acc=a0 + gamma * p.du,
-      mode=i32(DUAL),
-      out=i32(step_out),
-      n_pieces=w.n_pieces + (~c1_now).astype(jnp.int32),
+  kind = jnp.where(p.stopped, _END_STOP, jnp.where(c1_end, _END_C1, jnp.where(at_end, _END_OTHER, _END_BREAK)))
+  # Field by field: the tableau changes only by the (masked) pivot.
+  step = ready & ~do
+  rec = step & ~c1_now
+  slot = (jnp.arange(w.bases.shape[0]) == jnp.minimum(w.n_pieces, w.bases.shape[0] - 1)) & rec
+  move = step & ~c1_now
+  end_now = ~do & (unbounded | infeasible)
+  out = jnp.where(do, w.out, jnp.where(end_now, jnp.where(unbounded, _UNBOUNDED, _C2), jnp.where(step, step_out, w.out)))
+  return w._replace(
+      lp=simplex.apply(lp, r, j, do),
+      mode=i32(jnp.where(do, mode, jnp.where(step, DUAL, w.mode))),
+      alpha=jnp.where(move, alpha1, w.alpha),
+      dalpha=jnp.where(move, p.dalpha, w.dalpha),
+      time=jnp.where(move, w.time + p.dt, w.time),
+      acc=jnp.where(step, a0 + gamma * p.du, w.acc),
+      degen=jnp.where(do, jnp.where(degenerate, w.degen + 1, 0), w.degen),
+      out=i32(out),
+      n_pivots=w.n_pivots + do.astype(jnp.int32),
+      n_pieces=w.n_pieces + move.astype(jnp.int32),
+      n_iter=w.n_iter + 1,
+      bases=jnp.where(slot[:, None], lp.basis[None, :], w.bases),
+      blocks=jnp.where(slot, block, w.blocks),
+      kinds=jnp.where(slot, kind, w.kinds),
   )
-  pivoted = w._replace(lp=simplex.apply(lp, r, j, do), mode=i32(mode), n_pivots=w.n_pivots + 1,
-                       degen=jnp.where(degenerate, w.degen + 1, 0))
-  ended = w._replace(out=i32(jnp.where(unbounded, _UNBOUNDED, _C2)))
-  out = _select(do, pivoted, _select(unbounded | infeasible, ended, _select(ready, stepped, w)))
-  return out._replace(n_iter=w.n_iter + 1)
 
 
 def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
@@ -187,11 +205,78 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   )
 
 
-def _new_walk(lp, speed, running) -> _Walk:
+def _new_walk(lp, speed, running, max_pieces) -> _Walk:
   z = jnp.zeros_like(speed)
   i0 = jnp.zeros(speed.shape, jnp.int32)
+  rec = jnp.zeros(speed.shape + (max_pieces,), jnp.int32)
   return _Walk(lp=lp, mode=i0 + PRIMAL1, alpha=z, dalpha=speed, time=z, acc=z, degen=i0,
-               out=jnp.where(running, _RUN, _C1).astype(jnp.int32), n_pivots=i0, n_pieces=i0, n_iter=i0)
+               out=jnp.where(running, _RUN, _C1).astype(jnp.int32), n_pivots=i0, n_pieces=i0, n_iter=i0,
+               bases=jnp.zeros(speed.shape + (max_pieces, simplex.N_ROWS), jnp.int32), blocks=rec, kinds=rec)
+
+
+def _replay_walk(W, a, b0, b1, g_norm, speed, w: _Walk, t_row, layout: simplex.Layout, max_alpha):
+  """Recomputes one state's min-walk from its recorded bases, differentiably.
+
+  The loop decides the discrete path (the basis of every piece and how each
+  piece ended); here each piece's ``beta``, ``gamma`` (eq. 28) and breakpoint
+  (eq. 29) are solved again from the original data on that basis, and the
+  pieces integrated again in closed form. Derivatives thus flow through the
+  final optimal bases and the integration, never through pivot choices.
+
+  Returns ``(alpha, dalpha, time, acc)`` at the end of the recorded pieces.
+  """
+  dt = W.dtype
+  M = jnp.concatenate([W, a[:, None], jnp.eye(simplex.N_ROWS, dtype=dt)], axis=1)
+  rhs = jnp.stack([b0, b1], axis=1)
+  eye = jnp.eye(simplex.N_ROWS, dtype=dt)
+
+  def one(carry, k):
+    alpha, dalpha, time, acc = carry
+    basis = w.bases[k]
+    Bk = M[:, basis]
+    # A basis the loop used is nonsingular; the guard only keeps padding finite.
+    ok = jax.lax.stop_gradient(jnp.abs(jnp.linalg.det(Bk)) > 1e-30)
+    x = jnp.linalg.solve(jnp.where(ok, Bk, eye), rhs)
+    beta_n, gamma_n = x[t_row, 0], x[t_row, 1]
+    a0 = g_norm * (beta_n + gamma_n * alpha)
+    gamma = g_norm * gamma_n
+    blk = jnp.maximum(w.blocks[k], 0)
+    x0b, x1b = x[blk, 0], x[blk, 1]
+    art = layout.is_art_index(basis[blk])
+    end_break = jnp.where(art | (x1b == 0), alpha, -x0b / jnp.where(x1b == 0, -1.0, x1b))
+    kind = w.kinds[k]
+    end_c1 = alpha - a0 / jnp.where(gamma == 0, 1.0, gamma)
+    end = jnp.where(kind == _END_BREAK, end_break, jnp.where(kind == _END_C1, end_c1, max_alpha))
+    p = integrate.piece(dalpha, a0, gamma, jnp.maximum(end - alpha, 0.0))
+    new = (alpha + p.du, p.dalpha, time + p.dt, a0 + gamma * p.du)
+    active = (k < w.n_pieces) & ok
+    return jax.tree_util.tree_map(lambda n, o: jnp.where(active, n, o), new, carry), None
+
+  z = jnp.zeros((), dt)
+  (alpha, dalpha, time, acc), _ = jax.lax.scan(one, (z, speed, z, z), jnp.arange(w.bases.shape[0]))
+  return alpha, dalpha, time, acc
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
+def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha):
+  """The min-walk's end ``(alpha, dalpha, time, acc)``: the loop's values, the replay's derivatives.
+
+  ``data`` = ``(W, a, b0, b1, g_norm, speed)`` batched. The replay runs only when
+  a derivative is asked for, so plain labelling pays nothing for it.
+  """
+  del data, t_row, layout, max_alpha
+  sg = jax.lax.stop_gradient
+  return sg(w.alpha), sg(w.dalpha), sg(w.time), sg(w.acc)
+
+
+@_walk_path.defjvp
+def _walk_path_jvp(layout, max_alpha, primals, tangents):
+  data, w, t_row = primals
+  d_data = tangents[0]
+  out = _walk_path(data, w, t_row, layout, max_alpha)
+  replay = jax.vmap(_replay_walk, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, None, None))
+  _, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha), (data,), (d_data,))
+  return out, tan
 
 
 def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Config) -> Result:
@@ -201,17 +286,22 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   layout = simplex.Layout(4 * contacts.points.shape[-2])
   ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after)
   cap = config.max_iterations
+  P = config.max_pieces
   g_norm = jnp.linalg.norm(gravity, axis=-1)
   g_hat = gravity / g_norm[:, None]
   speed = jnp.linalg.norm(com_vel, axis=-1)
   zero_vel = speed <= config.zero_velocity_tol
   ex = jnp.array([1.0, 0.0, 0.0], dt)
   v = jnp.where(zero_vel[:, None], ex, com_vel / jnp.where(zero_vel, 1.0, speed)[:, None])
-  W = cones.wrench_matrix(contacts, com)  # (B, 6, N)
+  W_d = cones.wrench_matrix(contacts, com)  # (B, 6, N)
   z3 = jnp.zeros_like(v)
-  b0 = jnp.concatenate([-g_hat, z3], -1)
-  b1 = jnp.concatenate([z3, jnp.cross(g_hat, v)], -1)
-  a_walk = -jnp.concatenate([v, z3], -1)
+  b0_d = jnp.concatenate([-g_hat, z3], -1)
+  b1_d = jnp.concatenate([z3, jnp.cross(g_hat, v)], -1)
+  a_walk_d = -jnp.concatenate([v, z3], -1)
+  # The loops only decide the discrete path: no derivatives through pivots.
+  sg = jax.lax.stop_gradient
+  W, b0, b1, a_walk, g_norm_d, speed_d = sg(W_d), sg(b0_d), sg(b1_d), sg(a_walk_d), g_norm, speed
+  g_norm, speed = sg(g_norm), sg(speed)
   init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
   B = com.shape[0]
   zero = jnp.zeros(B, dt)
@@ -219,7 +309,8 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   # Stage 1: Algorithm 1.
   walk_on = ~invalid & ~zero_vel
   lp_walk = init(W, a_walk, b0, b1, 0.0, 1.0, tol)
-  w = _run_walk(_new_walk(lp_walk, speed, walk_on), g_norm, zero + config.max_alpha, True, ctx, cap)
+  w = _run_walk(_new_walk(lp_walk, speed, walk_on, P), g_norm, zero + config.max_alpha, True, ctx, cap)
+  w = w._replace(out=jnp.where(w.n_pieces > P, _TIMEOUT, w.out).astype(jnp.int32))
   stopped = walk_on & ((w.out == _STOP) | (w.out == _UNBOUNDED))
 
   # Stage 2: the static interval (and static equilibrium of zero-velocity states).
@@ -247,9 +338,9 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   # Stage 3: Algorithm 2 for C3.2.
   def back_stage(_):
     lp = init(W, a_walk, b0, b1, 0.0, -1.0, tol)
-    return _run_walk(_new_walk(lp, speed, c32), g_norm, st.s_min, False, ctx, cap)
+    return _run_walk(_new_walk(lp, speed, c32, P), g_norm, st.s_min, False, ctx, cap)
 
-  wb = jax.lax.cond(jnp.any(c32), back_stage, lambda _: _new_walk(lp_walk, speed, jnp.zeros(B, bool)), None)
+  wb = jax.lax.cond(jnp.any(c32), back_stage, lambda _: _new_walk(lp_walk, speed, jnp.zeros(B, bool), P), None)
   reached = c32 & ((wb.out == _C1) | (wb.out == _UNBOUNDED))  # _C1 here: reached s_min moving
   c322 = c32 & (wb.out == _STOP)
 
@@ -279,6 +370,14 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
       [-w.dalpha, -jnp.where(c32, wb.dalpha, w.dalpha), -w.acc, jnp.full(B, config.max_margin, dt), margin_32],
       0.0)
   back = c32
+  # Derivatives of the main path (C1, C2, C3.1) through the replayed walk;
+  # the values stay those of the loop.
+  main = (status == S.C1) | (status == S.C2) | (status == S.C3_1)
+  r_alpha, r_dalpha, r_time, r_acc = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d), w, lp_walk.t_row,
+                                                layout, config.max_alpha)
+  margin = jnp.where(main, jnp.where(status == S.C3_1, -r_acc, -r_dalpha), margin)
+  w = w._replace(alpha=jnp.where(main, r_alpha, w.alpha), dalpha=jnp.where(main, r_dalpha, w.dalpha),
+                 time=jnp.where(main, r_time, w.time))
   alpha_end = jnp.where(status == S.C3_2_1, st.s_min, jnp.where(back, wb.alpha, w.alpha))
   dalpha_end = jnp.where((status == S.C1) | (status == S.C2) | (status == S.MAX_ITERATIONS),
                          jnp.where(back, wb.dalpha, w.dalpha), 0.0)

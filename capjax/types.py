@@ -168,8 +168,11 @@ class Config:
   """Static settings of the engine (hashable: a jit static argument).
 
   Attributes:
-    max_iterations: cap on the engine's loop: each iteration is one simplex
-      pivot or one integrated linear piece. A state that needs more ends with
+    max_iterations: cap on each stage's loop (walk, static interval, walk
+      back, margin): each iteration is one simplex pivot or one integrated
+      linear piece. A state that needs more ends with ``Status.MAX_ITERATIONS``.
+    max_pieces: cap on the linear pieces of ddalpha_min one walk may
+      integrate (their bases are kept for the derivatives). More also gives
       ``Status.MAX_ITERATIONS``.
     zero_velocity_tol: speeds at or below this [m/s] count as zero velocity.
     feasibility_tol: primal / dual feasibility tolerance of the simplex,
@@ -186,6 +189,7 @@ class Config:
   """
 
   max_iterations: int = 120
+  max_pieces: int = 24
   zero_velocity_tol: float = 1e-9
   feasibility_tol: Optional[float] = None
   max_margin: float = 1e3

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import hashlib
 import json
 import os
 import platform
@@ -86,6 +87,7 @@ def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, r
   jax.config.update("jax_enable_x64", dtype_name == "float64")
   import capjax
 
+  sources = source_hash()
   dtype = np.dtype(dtype_name)
   rows = []
   with np.load(pools_path) as f:
@@ -116,8 +118,23 @@ def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, r
       log(f"[{dtype_name}] {setting:>2} contacts, batch {size:>6}: first call {first:6.2f} s, "
           f"warm {med * 1e3:9.2f} ms x{len(warm)}, {size / med:10.0f} states/s")
   info = dict(backend=jax.default_backend(), devices=[str(d) for d in jax.devices()], jax=jax.__version__,
-              jaxlib=_jaxlib_version(), config=repr(capjax.Config()))
+              jaxlib=_jaxlib_version(), config=repr(capjax.Config()), sources=sources)
   Path(result_path).write_text(json.dumps(dict(rows=rows, info=info)))
+
+
+def source_hash() -> str:
+  """A short hash of capjax's Python sources as they are on disk now.
+
+  Workers take it right after importing capjax: the package may be edited while
+  a long run goes on, and this tells whether all rows measured the same code.
+  """
+  import capjax
+
+  h = hashlib.sha256()
+  root = Path(capjax.__file__).parent
+  for path in sorted(root.rglob("*.py")):
+    h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+  return h.hexdigest()[:12]
 
 
 def _jaxlib_version() -> str:
@@ -195,13 +212,18 @@ def _fmt_rate(x: float) -> str:
   return f"{x:,.0f}"
 
 
-def report(args, rows: list, info: dict, refs: dict, gen_s: dict, pool_n: int, command: str) -> str:
+def report(args, rows: list, infos: dict, refs: dict, gen_s: dict, pool_n: int, command: str, revision: str) -> str:
   """The Markdown report."""
   affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
   load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
   now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
   import scipy
 
+  info = next(iter(infos.values()))
+  hashes = {dtype: i["sources"] for dtype, i in infos.items()}
+  same = len(set(hashes.values())) == 1
+  sources = ", ".join(f"{d}: {h}" for d, h in hashes.items()) + (
+      "" if same else " (**differ: capjax was edited during the run; the dtypes measured different code**)")
   out = [
       "# capjax core throughput",
       "",
@@ -215,7 +237,8 @@ def report(args, rows: list, info: dict, refs: dict, gen_s: dict, pool_n: int, c
       f"| jax / jaxlib | {info['jax']} / {info['jaxlib']} |",
       f"| backend, devices | {info['backend']}, {', '.join(info['devices'])} |",
       f"| python, numpy, scipy | {platform.python_version()}, {np.__version__}, {scipy.__version__} |",
-      f"| capjax revision | {git_revision()} |",
+      f"| capjax revision at start | {revision} |",
+      f"| capjax sources (sha256/12) per worker | {sources} |",
       f"| engine config | `{info['config']}` |",
       "",
       "Settings: `2c` = 2 coplanar contacts (flat ground), `2`/`3`/`4` = 2/3/4 contacts placed and tilted at "
@@ -306,6 +329,7 @@ def main(argv=None) -> int:
     return 0
   command = shlex.join(["python", "scripts/bench_core.py", *(sys.argv[1:] if argv is None else argv)])
   t_start = time.perf_counter()
+  revision = git_revision()
   import jax
 
   jax.config.update("jax_enable_x64", True)  # the pools and the reference are float64
@@ -320,7 +344,7 @@ def main(argv=None) -> int:
         break
       refs[name] = ref
       log(f"reference {name:>2}: {ref['per_state_s'] * 1e3:.2f} ms/state over {ref['states']} states")
-  rows, info = [], None
+  rows, infos = [], {}
   with tempfile.TemporaryDirectory() as tmp:
     pools_file = os.path.join(tmp, "pools.npz")
     np.savez(pools_file, **{f"{s}/{k}": v for s, pool in pools.items() for k, v in pool.items()})
@@ -331,9 +355,9 @@ def main(argv=None) -> int:
       subprocess.run(cmd, check=True)
       result = json.loads(Path(result_file).read_text())
       rows += result["rows"]
-      info = result["info"]
+      infos[dtype] = result["info"]
   rows.sort(key=lambda r: (list(SETTINGS).index(r["setting"]), args.dtypes.index(r["dtype"]), r["size"]))
-  text = report(args, rows, info, refs, gen_s, pool_n, command)
+  text = report(args, rows, infos, refs, gen_s, pool_n, command, revision)
   text += f"\nTotal benchmark time: {time.perf_counter() - t_start:.0f} s.\n"
   args.out.parent.mkdir(parents=True, exist_ok=True)
   args.out.write_text(text)
