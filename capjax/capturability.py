@@ -104,9 +104,11 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   # can pass from one to the next within an iteration.
   pc1 = simplex.primal_choice(lp, lay, simplex.ROW_D1, w.alpha, bland, tol)
   p1 = w.mode == PRIMAL1
-  p1_end = p1 & pc1.done
+  # Phase 1 is over once the artificials are out: its reduced costs then only
+  # hold rounding, and pivoting on them can wander off (seen in float32).
   feasible = simplex.phase1_infeasibility(lp, lay, w.alpha) <= 10 * tol
-  infeasible = p1 & (pc1.fail | (pc1.done & ~feasible))
+  p1_end = p1 & (feasible | pc1.done | pc1.fail)
+  infeasible = p1_end & ~feasible
   in_p2 = (w.mode == PRIMAL2) | (p1_end & feasible)
   pc2 = simplex.primal_choice(lp, lay, simplex.ROW_D2, w.alpha, bland, tol)
   unbounded = in_p2 & pc2.fail
@@ -115,7 +117,7 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   infeasible = infeasible | (in_dual & dc.fail)
   ready = in_dual & dc.done
 
-  use1 = p1 & pc1.found
+  use1 = p1 & ~p1_end & pc1.found
   use2 = in_p2 & pc2.found
   used = in_dual & dc.found
   r = jnp.where(use1, pc1.r, jnp.where(use2, pc2.r, dc.r))
@@ -181,23 +183,23 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   p1 = s.mode == PRIMAL1
   pc = simplex.primal_choice(lp, lay, jnp.where(p1, simplex.ROW_D1, simplex.ROW_D2), 0.0, bland, tol)
   feasible = simplex.phase1_infeasibility(lp, lay, 0.0) <= 10 * tol
-  p1_end = p1 & pc.done
+  p1_end = p1 & (feasible | pc.done | pc.fail)
   p2_end = ~p1 & (pc.done | pc.fail)
   beta_n, _ = simplex.t_value(lp, lay)
   lo = s.sigma > 0
   bound = jnp.where(pc.done & lp.has_t, beta_n, jnp.where(lo, -ctx.max_alpha, ctx.max_alpha))
   flip = p2_end & lo
   T = lp.T.at[simplex.ROW_D2].multiply(jnp.where(flip, -1.0, 1.0))
-  do = pc.found
+  do = pc.found & ~p1_end
   lp2 = simplex.apply(lp._replace(T=T), pc.r, pc.j, do)
-  done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo) | (p1 & pc.fail)
+  done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo)
   return s._replace(
       lp=lp2,
       mode=jnp.where(p1_end & feasible, PRIMAL2, s.mode).astype(jnp.int32),
       sigma=jnp.where(flip, -s.sigma, s.sigma),
       s_min=jnp.where(p2_end & lo, bound, s.s_min),
       s_max=jnp.where(p2_end & ~lo, bound, s.s_max),
-      feasible=jnp.where(p1_end, feasible & ~pc.fail, s.feasible),
+      feasible=jnp.where(p1_end, feasible, s.feasible),
       done=s.done | done,
       degen=jnp.where(do, jnp.where(pc.degenerate, s.degen + 1, 0), jnp.where(flip, 0, s.degen)),
       n_pivots=s.n_pivots + do.astype(jnp.int32),

@@ -123,17 +123,16 @@ def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, r
 
 
 def source_hash() -> str:
-  """A short hash of capjax's Python sources as they are on disk now.
+  """A short hash of the capjax modules imported so far, as they are on disk now.
 
   Workers take it right after importing capjax: the package may be edited while
   a long run goes on, and this tells whether all rows measured the same code.
   """
-  import capjax
-
   h = hashlib.sha256()
-  root = Path(capjax.__file__).parent
-  for path in sorted(root.rglob("*.py")):
-    h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+  modules = sorted((name, m.__file__) for name, m in list(sys.modules.items())
+                   if name.split(".")[0] == "capjax" and getattr(m, "__file__", None))
+  for name, path in modules:
+    h.update(name.encode() + b"\0" + Path(path).read_bytes())
   return h.hexdigest()[:12]
 
 
@@ -212,7 +211,8 @@ def _fmt_rate(x: float) -> str:
   return f"{x:,.0f}"
 
 
-def report(args, rows: list, infos: dict, refs: dict, gen_s: dict, pool_n: int, command: str, revision: str) -> str:
+def report(args, rows: list, infos: dict, refs: dict, gen_s: dict, pool_n: int, command: str,
+           revision: str) -> str:
   """The Markdown report."""
   affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
   load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
