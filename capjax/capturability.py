@@ -28,6 +28,7 @@ the world origin is.
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple, Optional
 
 import jax
@@ -259,6 +260,9 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, w: _Walk, t_row, layout: simplex.L
   return alpha, dalpha, time, acc
 
 
+_DEBUG = False
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
 def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha):
   """The min-walk's end ``(alpha, dalpha, time, acc)``: the loop's values, the replay's derivatives.
@@ -277,7 +281,9 @@ def _walk_path_jvp(layout, max_alpha, primals, tangents):
   d_data = tangents[0]
   out = _walk_path(data, w, t_row, layout, max_alpha)
   replay = jax.vmap(_replay_walk, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, None, None))
-  _, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha), (data,), (d_data,))
+  prim, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha), (data,), (d_data,))
+  if _DEBUG:
+    jax.debug.print("replay {} loop {}", prim, out)
   return out, tan
 
 
@@ -498,20 +504,47 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   if isinstance(com, CentroidalState):
     state = com
     com, com_vel, contacts, mass = state.com, state.com_vel, state.contacts, state.mass
+  if com_vel is None or contacts is None:
+    raise TypeError("capturability needs com, com_vel and contacts (or one CentroidalState)")
   com = jnp.asarray(com)
   if not jnp.issubdtype(com.dtype, jnp.floating):
-    com = com.astype(jnp.float32)
+    com = com.astype(jnp.result_type(float))
   dt = com.dtype
   com_vel = jnp.asarray(com_vel, dt)
   gravity = jnp.asarray(gravity, dt)
+  for name, x in (("com", com), ("com_vel", com_vel), ("gravity", gravity)):
+    if x.ndim < 1 or x.shape[-1] != 3:
+      raise ValueError(f"{name} must have shape (..., 3), got {x.shape}")
+  for name in ("points", "normals"):
+    x = getattr(contacts, name)
+    if x.ndim < 2 or x.shape[-1] != 3:
+      raise ValueError(f"contacts.{name} must have shape (..., K, 3), got {x.shape}")
   k = contacts.points.shape[-2]
-  batch = jnp.broadcast_shapes(com.shape[:-1], com_vel.shape[:-1], contacts.points.shape[:-2],
-                               contacts.normals.shape[:-2], contacts.mu.shape[:-1], contacts.mask.shape[:-1],
-                               gravity.shape[:-1], () if mass is None else jnp.shape(mass))
-  flat = int(jnp.prod(jnp.array(batch))) if batch else 1
+  if contacts.normals.shape[-2] != k or contacts.mu.shape[-1:] != (k,) or contacts.mask.shape[-1:] != (k,):
+    raise ValueError(f"contacts fields disagree on K: points {contacts.points.shape}, normals "
+                     f"{contacts.normals.shape}, mu {contacts.mu.shape}, mask {contacts.mask.shape}")
+  shapes = [com.shape[:-1], com_vel.shape[:-1], contacts.points.shape[:-2], contacts.normals.shape[:-2],
+            contacts.mu.shape[:-1], contacts.mask.shape[:-1], gravity.shape[:-1]]
+  if mass is not None:
+    shapes.append(jnp.shape(mass))
+  try:
+    batch = jnp.broadcast_shapes(*shapes)
+  except ValueError as e:
+    raise ValueError(f"batch shapes of com, com_vel, contacts, gravity and mass do not broadcast: {shapes}") from e
+  contacts = Contacts(points=contacts.points.astype(dt), normals=contacts.normals.astype(dt),
+                      mu=jnp.asarray(contacts.mu, dt), mask=jnp.asarray(contacts.mask, bool),
+                      tangents=None if contacts.tangents is None else jnp.asarray(contacts.tangents, dt))
+  return _capturability_batched(com, com_vel, contacts, gravity, batch=tuple(batch), config=config)
+
+
+@functools.partial(jax.jit, static_argnames=("batch", "config"))
+def _capturability_batched(com, com_vel, contacts: Contacts, gravity, batch, config):
+  """Broadcasts to ``batch``, flattens, judges, and restores the leading dims (one jit)."""
+  flat = math.prod(batch)
+  k = contacts.points.shape[-2]
   bc = lambda x, tail: jnp.broadcast_to(x, batch + tail).reshape((flat,) + tail)
-  c = Contacts(points=bc(contacts.points.astype(dt), (k, 3)), normals=bc(contacts.normals.astype(dt), (k, 3)),
-               mu=bc(contacts.mu.astype(dt), (k,)), mask=bc(contacts.mask, (k,)),
-               tangents=None if contacts.tangents is None else bc(contacts.tangents.astype(dt), (k, 3)))
+  c = Contacts(points=bc(contacts.points, (k, 3)), normals=bc(contacts.normals, (k, 3)), mu=bc(contacts.mu, (k,)),
+               mask=bc(contacts.mask, (k,)),
+               tangents=None if contacts.tangents is None else bc(contacts.tangents, (k, 3)))
   res = _capturability_flat(bc(com, (3,)), bc(com_vel, (3,)), c, bc(gravity, (3,)), config)
   return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

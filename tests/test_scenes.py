@@ -1,0 +1,87 @@
+"""Hand-made scenes with closed-form answers, one or more per status of the decision tree.
+
+Each runs through the engine (float64 and float32) and the oracle; the closed
+forms pin both to the physics, not only to each other.
+"""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import capjax
+from capjax import Status
+from capjax.reference import reference_capturability
+
+G = 9.81
+NAMES = {"C1": Status.C1, "C2": Status.C2, "C3.1": Status.C3_1, "C3.2.1": Status.C3_2_1, "C3.2.2": Status.C3_2_2,
+         "C3.3": Status.C3_3, "UNBOUNDED_DECELERATION": Status.UNBOUNDED_DECELERATION,
+         "ZERO_VELOCITY": Status.ZERO_VELOCITY, "NO_STATIC_REGION": Status.NO_STATIC_REGION}
+
+
+def rect(x1, x2, y1, y2, z=0.0, n=(0.0, 0.0, 1.0)):
+  P = np.array([[x1, y1, z], [x2, y1, z], [x2, y2, z], [x1, y2, z]], float)
+  return P, np.tile(np.asarray(n, float), (4, 1))
+
+
+def two_feet():
+  P1, N1 = rect(-0.1, 0.1, 0.05, 0.19)
+  P2, N2 = rect(-0.1, 0.1, -0.19, -0.05)
+  return np.vstack([P1, P2]), np.vstack([N1, N2])
+
+
+def tilted_foot():
+  th = math.radians(30.0)
+  return rect(0.0, 0.6, -0.07, 0.07, n=(-math.sin(th), 0.0, math.cos(th)))
+
+
+FOOT = rect(0.0, 0.2, -0.07, 0.07)
+LEDGE = rect(-0.1, 0.1, -0.1, 0.1, z=1.0)
+CEILING = rect(-0.1, 0.1, -0.1, 0.1, z=2.0, n=(0.0, 0.0, -1.0))
+
+# (name, com, com_vel, (points, normals), mu, expected status, closed-form (alpha_end, margin) or None)
+SCENES = [
+    ("lipm_c1", [0.1, 0, 1], [0.5, 0, 0], FOOT, 1.0, "C1", (0.1, -math.sqrt(0.25 - G * 0.01))),
+    ("lipm_c31", [0.1, 0, 1], [0.2, 0, 0], FOOT, 1.0, "C3.1",
+     (0.1 - math.sqrt(0.01 - 0.04 / G), G * math.sqrt(0.01 - 0.04 / G))),
+    ("c321", [-0.1, 0, 1], [0.5, 0, 0], FOOT, 1.0, "C3.2.1", (0.1, G * 0.2)),
+    ("c322", [-0.1, 0, 1], [0.2, 0, 0], FOOT, 1.0, "C3.2.2", (0.1 - math.sqrt(0.01 - 0.04 / G), 0.0)),
+    ("unbounded", [0, 0, 0.9], [0, 0, -0.5], two_feet(), 0.5, "UNBOUNDED_DECELERATION", (0.0, None)),
+    ("straight_up", [0, 0, 0.9], [0, 0, 0.5], two_feet(), 0.5, "C3.1", (0.25 / (2 * G), G)),
+    ("c2_start", [0.1, 0.5, 1], [0.3, 0, 0], FOOT, 0.5, "C2", (0.0, -0.3)),
+    ("c2_right_end", [0.1, 0, 1], [2.0, 0, 0], tilted_foot(), 0.5, "C2", None),
+    ("no_static", [0.1, 0, 1], [1.0, 0, 0], tilted_foot(), 0.5, "NO_STATIC_REGION", None),
+    ("ceiling", [0, 0, 1], [0, 0, 0.3], CEILING, 0.5, "NO_STATIC_REGION", None),
+    ("c33_hanging", [0, 0, 0], [1.0, 0, 0], LEDGE, 0.5, "C3.3", (-0.1 + math.sqrt(0.01 + 1.0 / G), 0.0)),
+    ("hanging_c31", [0, 0, 0], [0.2, 0, 0], LEDGE, 0.5, "C3.1", None),
+    ("zero_vel_static", [0.1, 0, 1], [0, 0, 0], FOOT, 0.5, "ZERO_VELOCITY", (0.0, 0.0)),
+    ("zero_vel_falling", [0.3, 0, 1], [0, 0, 0], FOOT, 0.5, "ZERO_VELOCITY", (0.0, 0.0)),
+]
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("scene", SCENES, ids=[s[0] for s in SCENES])
+def test_scene(scene, dtype):
+  name, com, vel, (P, N), mu, expected, closed = scene
+  ref = reference_capturability(np.array(com, float), np.array(vel, float), P, N, mu)
+  assert ref.status == expected, (name, ref.status)
+  c = jnp.asarray
+  res = capjax.capturability(c(com, dtype), c(vel, dtype), capjax.make_contacts(c(P, dtype), c(N, dtype), mu))
+  assert int(res.status) == NAMES[expected], (name, Status(int(res.status)).name)
+  assert bool(res.capturable) == ref.capturable
+  tol = 1e-9 if dtype == jnp.float64 else 2e-4
+  margin_ref = capjax.Config().max_margin if math.isinf(ref.margin) else ref.margin
+  np.testing.assert_allclose(float(res.margin), margin_ref, rtol=tol, atol=tol)
+  np.testing.assert_allclose(float(res.alpha_end), ref.alpha_end, rtol=tol, atol=tol)
+  if expected not in ("C3.2.1", "C3.2.2", "ZERO_VELOCITY"):
+    np.testing.assert_allclose(float(res.stop_time), ref.stop_time, rtol=10 * tol, atol=tol)
+  if closed is not None:
+    alpha_end, margin = closed
+    np.testing.assert_allclose(float(res.alpha_end), alpha_end, rtol=tol, atol=tol)
+    if margin is not None:
+      np.testing.assert_allclose(float(res.margin), margin, rtol=tol, atol=tol)
+  if expected == "ZERO_VELOCITY":
+    assert bool(res.capturable) == (name == "zero_vel_static")
+  for f in (res.margin, res.alpha_end, res.dalpha_end, res.stop_time, res.final_com, res.s_min, res.s_max):
+    assert np.all(np.isfinite(np.asarray(f)))
