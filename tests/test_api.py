@@ -7,7 +7,7 @@ import pytest
 
 import capjax
 from capjax import Status
-from capjax.capturability import _capturability_flat
+from capjax.capturability import _capturability_batched
 
 
 def _data(testdata, s="s3", n=100):
@@ -49,11 +49,11 @@ def test_user_jit_and_vmap(testdata):
 def test_one_compilation_per_shape(testdata):
   d, ct = _data(testdata, n=64)
   cfg = capjax.Config(max_iterations=119)  # a config no other test uses: a fresh cache entry
-  before = _capturability_flat._cache_size()
+  before = _capturability_batched._cache_size()
   capjax.capturability(d["com"], d["com_vel"], ct, config=cfg)
   capjax.capturability(d["com"] + 0.01, d["com_vel"] * 0.5, ct, config=cfg)
   capjax.capturability(d["com"][::-1].copy(), d["com_vel"], ct, config=cfg)
-  assert _capturability_flat._cache_size() == before + 1
+  assert _capturability_batched._cache_size() == before + 1
 
 
 @pytest.mark.parametrize("shift", [[1000.0, -500.0, 3.0], [0.0, 1000.0, 0.0]])

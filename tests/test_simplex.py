@@ -1,0 +1,90 @@
+"""The dense simplex on its own, against SciPy's HiGHS on random LPs of the engine's form.
+
+minimize sigma * t  s.t.  W lam + a t = b,  lam >= 0, t free, solved to the end with
+the two-phase primal simplex, then moved along theta with dual pivots.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from capjax import simplex
+
+
+def _solve(W, a, b0, b1, theta, sigma, tol=1e-9, iters=200):
+  """Two-phase primal at theta = 0, then dual repair at theta. Returns (status, t*)."""
+  lay = simplex.Layout(W.shape[1])
+  lp = simplex.init(W, a, b0, b1, 0.0, sigma, tol)
+  mode = 0
+  for _ in range(iters):
+    row = simplex.ROW_D1 if mode == 0 else simplex.ROW_D2
+    if mode < 2:
+      c = simplex.primal_choice(lp, lay, row, 0.0, False, tol)
+      if mode == 0 and (simplex.phase1_infeasibility(lp, lay, 0.0) <= 10 * tol or c.done or c.fail):
+        if simplex.phase1_infeasibility(lp, lay, 0.0) > 10 * tol:
+          return "infeasible", None
+        mode = 1
+        continue
+      if mode == 1 and c.fail:
+        return "unbounded", None
+      if mode == 1 and c.done:
+        mode = 2
+        continue
+    else:
+      c = simplex.dual_choice(lp, lay, theta, False, tol)
+      if c.fail:
+        return "infeasible", None
+      if c.done:
+        beta, gamma = simplex.t_value(lp, lay)
+        return "optimal", float(beta + gamma * theta)
+    lp = simplex.apply(lp, c.r, c.j, True)
+  return "iterations", None
+
+
+def _random_lp(rng, n=16):
+  W = rng.normal(size=(6, n))
+  W[:3] = np.abs(W[:3]) * rng.choice([1, 1, -1], size=(3, n))
+  a = rng.normal(size=6)
+  lam = rng.exponential(size=n) * (rng.random(n) < 0.5)
+  b0 = W @ lam + a * rng.normal()  # feasible at theta = 0 by construction
+  b1 = rng.normal(size=6) * 0.3
+  return W, a, b0, b1
+
+
+@pytest.mark.parametrize("seed", range(200))
+def test_matches_highs(seed):
+  rng = np.random.default_rng(seed)
+  W, a, b0, b1 = _random_lp(rng)
+  theta = float(rng.uniform(0, 0.5))
+  sigma = float(rng.choice([-1.0, 1.0]))
+  status, value = _solve(*map(jnp.asarray, (W, a, b0, b1)), theta, sigma)
+  n = W.shape[1]
+  c = np.zeros(n + 1)
+  c[-1] = sigma
+  res = linprog(c, A_eq=np.hstack([W, a[:, None]]), b_eq=b0 + theta * b1,
+                bounds=[(0, None)] * n + [(None, None)], method="highs")
+  if status == "unbounded":
+    # Unbounded is decided at theta = 0 and does not depend on theta.
+    r0 = linprog(c, A_eq=np.hstack([W, a[:, None]]), b_eq=b0, bounds=[(0, None)] * n + [(None, None)],
+                 method="highs")
+    assert r0.status == 3
+    return
+  if status == "infeasible":
+    assert res.status == 2, (res.status, res.message)
+    return
+  assert status == "optimal", status
+  assert res.status == 0, res.message
+  np.testing.assert_allclose(value, sigma * res.fun, rtol=1e-7, atol=1e-7)
+
+
+def test_pivot_is_gauss_jordan():
+  rng = np.random.default_rng(0)
+  T = jnp.asarray(rng.normal(size=(8, 12)))
+  out = np.asarray(simplex.pivot(T, 2, 5))
+  np.testing.assert_allclose(out[:, 5], np.eye(8)[2], atol=1e-12)
+  np.testing.assert_allclose(out[2], np.asarray(T[2]) / float(T[2, 5]), rtol=1e-12)
+  np.testing.assert_array_equal(np.asarray(simplex.pivot(T, 2, 5, False)), np.asarray(T))
