@@ -101,31 +101,27 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   lp = w.lp
   bland = w.degen >= ctx.bland_after
   i32 = lambda x: jnp.asarray(x, jnp.int32)
-  # Phase 1, phase 2 and the dual repair are priced together so that a state
-  # can pass from one to the next within an iteration.
-  pc1 = simplex.primal_choice(lp, lay, simplex.ROW_D1, w.alpha, bland, tol)
-  p1 = w.mode == PRIMAL1
-  # Phase 1 is over once the artificials are out: its reduced costs then only
-  # hold rounding, and pivoting on them can wander off (seen in float32).
-  feasible = simplex.phase1_infeasibility(lp, lay, w.alpha) <= 10 * tol
-  p1_end = p1 & (feasible | pc1.done | pc1.fail)
-  infeasible = p1_end & ~feasible
-  in_p2 = (w.mode == PRIMAL2) | (p1_end & feasible)
-  pc2 = simplex.primal_choice(lp, lay, simplex.ROW_D2, w.alpha, bland, tol)
-  unbounded = in_p2 & pc2.fail
-  in_dual = (w.mode == DUAL) | (in_p2 & pc2.done)
+  # Phase 1 is over once the artificials are out (its reduced costs then only
+  # hold rounding, and pivoting on them can wander off, as seen in float32);
+  # knowing that first lets one primal pricing serve phase 1 or phase 2, and a
+  # state pass from phase 1 through phase 2 to the dual repair in one iteration.
+  p1 = (w.mode == PRIMAL1) & (simplex.phase1_infeasibility(lp, lay, w.alpha) > 10 * tol)
+  pc = simplex.primal_choice(lp, lay, p1, w.alpha, bland, tol)
+  infeasible = p1 & (pc.done | pc.fail)
+  in_p2 = ~p1 & (w.mode != DUAL)
+  unbounded = in_p2 & pc.fail
+  in_dual = (w.mode == DUAL) | (in_p2 & pc.done)
   dc = simplex.dual_choice(lp, lay, w.alpha, bland, tol)
   infeasible = infeasible | (in_dual & dc.fail)
   ready = in_dual & dc.done
 
-  use1 = p1 & ~p1_end & pc1.found
-  use2 = in_p2 & pc2.found
+  use_p = (p1 | in_p2) & pc.found
   used = in_dual & dc.found
-  r = jnp.where(use1, pc1.r, jnp.where(use2, pc2.r, dc.r))
-  j = jnp.where(use1, pc1.j, jnp.where(use2, pc2.j, dc.j))
-  do = use1 | use2 | used
-  degenerate = jnp.where(use1, pc1.degenerate, jnp.where(use2, pc2.degenerate, dc.degenerate))
-  mode = jnp.where(use1, PRIMAL1, jnp.where(use2, PRIMAL2, DUAL))
+  r = jnp.where(use_p, pc.r, dc.r)
+  j = jnp.where(use_p, pc.j, dc.j)
+  do = use_p | used
+  degenerate = jnp.where(use_p, pc.degenerate, dc.degenerate)
+  mode = jnp.where(use_p & p1, PRIMAL1, jnp.where(use_p, PRIMAL2, DUAL))
 
   # The event: integrate the current piece of ddalpha_min / ddalpha_max.
   beta_n, gamma_n = simplex.t_value(lp, lay)
@@ -182,7 +178,7 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   lp = s.lp
   bland = s.degen >= ctx.bland_after
   p1 = s.mode == PRIMAL1
-  pc = simplex.primal_choice(lp, lay, jnp.where(p1, simplex.ROW_D1, simplex.ROW_D2), 0.0, bland, tol)
+  pc = simplex.primal_choice(lp, lay, p1, 0.0, bland, tol)
   feasible = simplex.phase1_infeasibility(lp, lay, 0.0) <= 10 * tol
   p1_end = p1 & (feasible | pc.done | pc.fail)
   p2_end = ~p1 & (pc.done | pc.fail)

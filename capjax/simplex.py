@@ -180,10 +180,10 @@ def _first(mask):
   return jnp.argmax(mask).astype(jnp.int32)
 
 
-def primal_choice(lp: LP, layout: Layout, cost_row: int | jax.Array, theta, bland, tol) -> Choice:
-  """Primal simplex pricing and ratio test on reduced-cost row ``cost_row``."""
+def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
+  """Primal simplex pricing and ratio test, on phase-1 costs where ``phase1`` holds."""
   T = lp.T
-  d = T[cost_row]
+  d = jnp.where(phase1, T[ROW_D1], T[ROW_D2])
   elig = layout.is_lam() & (d < -tol)
   any_in = jnp.any(elig)
   j_dantzig = jnp.argmin(jnp.where(elig, d, jnp.inf)).astype(jnp.int32)

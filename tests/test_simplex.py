@@ -21,9 +21,8 @@ def _solve(W, a, b0, b1, theta, sigma, tol=1e-9, iters=200):
   lp = simplex.init(W, a, b0, b1, 0.0, sigma, tol)
   mode = 0
   for _ in range(iters):
-    row = simplex.ROW_D1 if mode == 0 else simplex.ROW_D2
     if mode < 2:
-      c = simplex.primal_choice(lp, lay, row, 0.0, False, tol)
+      c = simplex.primal_choice(lp, lay, mode == 0, 0.0, False, tol)
       if mode == 0 and (simplex.phase1_infeasibility(lp, lay, 0.0) <= 10 * tol or c.done or c.fail):
         if simplex.phase1_infeasibility(lp, lay, 0.0) > 10 * tol:
           return "infeasible", None
