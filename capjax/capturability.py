@@ -468,8 +468,8 @@ def _capturability_flat(com, com_vel, contacts, gravity, config):
   solve = functools.partial(_solve_batch, config=config)
   args = (com, com_vel, contacts, gravity, invalid)
   n = com.shape[0]
-  chunk = config.chunk_size
-  if chunk is None or n <= chunk:
+  chunk = config.chunk()
+  if n <= chunk:
     return solve(*args)
   # Chunks keep each while-loop's tableaux in cache and let a chunk stop at its
   # own slowest state instead of the batch's.

@@ -183,9 +183,11 @@ class Config:
       interval [m].
     bland_after: consecutive degenerate pivots after which the pivot rule
       switches from Dantzig's to Bland's (anti-cycling).
-    chunk_size: states per sequential chunk of a large batch (``None``: the
-      whole batch at once). Small chunks keep the loop's data in cache on CPU;
-      accelerators want large ones.
+    chunk_size: states per sequential chunk of a large batch. ``None``: 256 on
+      CPU (small chunks keep the loop's data in cache, measured best there) and
+      2**20 on accelerators (which want wide batches; the cap bounds memory).
+
+  The defaults are the ones tests and benchmarks use.
   """
 
   max_iterations: int = 120
@@ -195,7 +197,13 @@ class Config:
   max_margin: float = 1e3
   max_alpha: float = 1e6
   bland_after: int = 4
-  chunk_size: Optional[int] = 256
+  chunk_size: Optional[int] = None
+
+  def chunk(self) -> int:
+    """The chunk size in force on the default backend."""
+    if self.chunk_size is not None:
+      return self.chunk_size
+    return 256 if jax.default_backend() == "cpu" else 1 << 20
 
   def tol(self, dtype: Any) -> float:
     if self.feasibility_tol is not None:
