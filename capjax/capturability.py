@@ -33,6 +33,7 @@ from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from capjax import cones, integrate, simplex
 from capjax.types import CentroidalState, Config, Contacts, Result, Status
@@ -453,6 +454,7 @@ def _invalid(com, com_vel, contacts: Contacts, gravity):
   bad = ~(fin(com) & fin(com_vel))
   active = contacts.mask
   pts_ok = fin(contacts.points) & fin(contacts.normals) & jnp.isfinite(contacts.mu)
+  pts_ok = pts_ok & (jnp.sum(contacts.normals * contacts.normals, axis=-1) > 1e-18)
   bad = bad | jnp.any(active & ~pts_ok, axis=-1) | jnp.any(active & (contacts.mu <= 0), axis=-1)
   bad = bad | ~jnp.any(active, axis=-1) | ~jnp.all(jnp.isfinite(gravity))
   clean = lambda x: jnp.where(jnp.isfinite(x), x, 0.0)
@@ -462,8 +464,10 @@ def _invalid(com, com_vel, contacts: Contacts, gravity):
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
-def _capturability_flat(com, com_vel, contacts, gravity, config):
+def _capturability_flat(com, com_vel, contacts, gravity, mass, config):
   invalid, com, com_vel, contacts = _invalid(com, com_vel, contacts, gravity)
+  # The verdict does not depend on the mass, but a non-positive one is a bug upstream.
+  invalid = invalid | ~(jnp.isfinite(mass) & (mass > 0))
   gravity = jnp.where(jnp.isfinite(gravity), gravity, jnp.array([0.0, 0.0, -9.81], gravity.dtype))
   solve = functools.partial(_solve_batch, config=config)
   args = (com, com_vel, contacts, gravity, invalid)
@@ -478,6 +482,34 @@ def _capturability_flat(com, com_vel, contacts, gravity, config):
   chunked = jax.tree_util.tree_map(lambda x: x.reshape((-1, chunk) + x.shape[1:]), padded)
   out = jax.lax.map(lambda a: solve(*a), chunked)
   return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)
+
+
+def _concrete(x) -> bool:
+  return not isinstance(x, jax.core.Tracer)
+
+
+def _check_values(contacts: Contacts, mass) -> None:
+  """Errors for values that can only be a caller's mistake (where values are concrete).
+
+  Non-finite numbers are not errors here: inside a pipeline they are data, and
+  such states get ``Status.INVALID_INPUT``.
+  """
+  if mass is not None and _concrete(mass):
+    m = np.asarray(mass)
+    if np.any(np.isfinite(m) & (m <= 0)):
+      raise ValueError(f"mass must be > 0, got min {m[np.isfinite(m)].min()}")
+  if _concrete(contacts.mu) and _concrete(contacts.mask):
+    mu = np.asarray(contacts.mu)
+    active = np.broadcast_to(np.asarray(contacts.mask), mu.shape)
+    if np.any(active & np.isfinite(mu) & (mu < 0)):
+      raise ValueError(f"contacts.mu must be >= 0 (friction coefficients), got min {mu[active].min()}")
+  if _concrete(contacts.normals) and _concrete(contacts.mask):
+    n = np.linalg.norm(np.asarray(contacts.normals), axis=-1)
+    active = np.broadcast_to(np.asarray(contacts.mask), n.shape)
+    if np.any(active & np.isfinite(n) & (n < 1e-9)):
+      raise ValueError("contacts.normals has zero-length normals on active contacts "
+                       f"(first at index {tuple(int(i) for i in np.argwhere(active & (n < 1e-9))[0])}); "
+                       "normals are normalized by capjax but must not vanish")
 
 
 def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None, gravity=(0.0, 0.0, -9.81), *,
@@ -503,9 +535,15 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   if com_vel is None or contacts is None:
     raise TypeError("capturability needs com, com_vel and contacts (or one CentroidalState)")
   com = jnp.asarray(com)
+  for name, x in (("com", com), ("com_vel", com_vel), ("contacts.points", contacts.points),
+                  ("contacts.normals", contacts.normals), ("contacts.mu", contacts.mu)):
+    kind = jnp.asarray(x).dtype
+    if jnp.issubdtype(kind, jnp.complexfloating) or kind == jnp.bool_:
+      raise TypeError(f"{name} must be real numbers, got dtype {kind}")
   if not jnp.issubdtype(com.dtype, jnp.floating):
     com = com.astype(jnp.result_type(float))
   dt = com.dtype
+  _check_values(contacts, mass)
   com_vel = jnp.asarray(com_vel, dt)
   gravity = jnp.asarray(gravity, dt)
   for name, x in (("com", com), ("com_vel", com_vel), ("gravity", gravity)):
@@ -530,11 +568,12 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   contacts = Contacts(points=contacts.points.astype(dt), normals=contacts.normals.astype(dt),
                       mu=jnp.asarray(contacts.mu, dt), mask=jnp.asarray(contacts.mask, bool),
                       tangents=None if contacts.tangents is None else jnp.asarray(contacts.tangents, dt))
-  return _capturability_batched(com, com_vel, contacts, gravity, batch=tuple(batch), config=config)
+  mass = jnp.ones((), dt) if mass is None else jnp.asarray(mass, dt)
+  return _capturability_batched(com, com_vel, contacts, gravity, mass, batch=tuple(batch), config=config)
 
 
 @functools.partial(jax.jit, static_argnames=("batch", "config"))
-def _capturability_batched(com, com_vel, contacts: Contacts, gravity, batch, config):
+def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batch, config):
   """Broadcasts to ``batch``, flattens, judges, and restores the leading dims (one jit)."""
   flat = math.prod(batch)
   k = contacts.points.shape[-2]
@@ -542,5 +581,5 @@ def _capturability_batched(com, com_vel, contacts: Contacts, gravity, batch, con
   c = Contacts(points=bc(contacts.points, (k, 3)), normals=bc(contacts.normals, (k, 3)), mu=bc(contacts.mu, (k,)),
                mask=bc(contacts.mask, (k,)),
                tangents=None if contacts.tangents is None else bc(contacts.tangents, (k, 3)))
-  res = _capturability_flat(bc(com, (3,)), bc(com_vel, (3,)), c, bc(gravity, (3,)), config)
+  res = _capturability_flat(bc(com, (3,)), bc(com_vel, (3,)), c, bc(gravity, (3,)), bc(mass, ()), config)
   return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

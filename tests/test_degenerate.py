@@ -1,0 +1,72 @@
+"""Degenerate geometry gets a defined, finite answer, the same as the oracle's."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import capjax
+from capjax import Status
+from capjax.reference import reference_capturability
+
+from test_scenes import NAMES, rect, two_feet
+
+
+def handle(center, radius=0.03, n=6):
+  """Points around a horizontal bar (axis y) with normals pointing out of it into the hand."""
+  ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+  nrm = np.stack([np.cos(ang), np.zeros(n), np.sin(ang)], 1)
+  return np.asarray(center) + radius * nrm, -nrm
+
+
+P2, N2 = two_feet()
+WALL_L = rect(-0.1, 0.1, -0.05, 0.05, z=0.0)
+wall_pts = np.array([[0.3, -0.1, 0.8], [0.3, 0.1, 0.8], [0.3, 0.1, 1.0], [0.3, -0.1, 1.0]])
+wall_nrm = np.tile([-1.0, 0, 0], (4, 1))
+wall2_pts = wall_pts * np.array([-1, 1, 1])
+hp, hn = handle([0.0, 0.0, 1.6])
+
+CASES = [
+    ("single_point", [0.0, 0, 1.0], [0.2, 0, 0], np.zeros((1, 3)), np.array([[0, 0, 1.0]])),
+    ("single_point_above", [0.0, 0, 1.0], [0, 0, -0.3], np.zeros((1, 3)), np.array([[0, 0, 1.0]])),
+    ("walls_only", [0.0, 0, 0.9], [0.2, 0.1, 0], np.vstack([wall_pts, wall2_pts]), np.vstack([wall_nrm, -wall_nrm])),
+    ("handle_force_closure", [0.0, 0, 1.0], [0.3, 0.2, -0.1], hp, hn),
+    ("collinear_points", [0.0, 0, 1.0], [0.3, 0, 0], np.array([[x, 0, 0] for x in (-0.1, 0, 0.1)]),
+     np.tile([0, 0, 1.0], (3, 1))),
+    ("duplicated_contacts", [0.02, 0, 0.9], [0.3, -0.2, 0.1], np.vstack([P2, P2]), np.vstack([N2, N2])),
+    ("unnormalized_normals", [0.02, 0, 0.9], [0.3, -0.2, 0.1], P2, N2 * np.linspace(0.2, 5, 8)[:, None]),
+    ("coplanar_tilted", [0.02, 0, 0.9], [0.3, 0.2, 0.1], P2, np.tile([0.2, 0, 1.0], (8, 1))),
+]
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_degenerate_matches_oracle(case, dtype):
+  name, com, vel, P, N = case
+  ref = reference_capturability(np.array(com, float), np.array(vel, float), P, N / np.linalg.norm(N, axis=1)[:, None], 0.5)
+  c = lambda x: jnp.asarray(x, dtype)
+  res = capjax.capturability(c(com), c(vel), capjax.make_contacts(c(P), c(N), 0.5))
+  assert int(res.status) == NAMES[ref.status], (name, Status(int(res.status)).name, ref.status)
+  assert bool(res.capturable) == ref.capturable
+  for leaf in jax.tree_util.tree_leaves(res):
+    assert np.all(np.isfinite(np.asarray(leaf)))
+  tol = 1e-8 if dtype == jnp.float64 else 1e-3
+  m = capjax.Config().max_margin if math.isinf(ref.margin) else ref.margin
+  np.testing.assert_allclose(float(res.margin), m, rtol=tol, atol=tol)
+
+
+def test_duplicates_and_normal_scale_do_not_change_the_answer():
+  com, vel = jnp.array([0.02, 0, 0.9]), jnp.array([0.3, -0.2, 0.1])
+  base = capjax.capturability(com, vel, capjax.make_contacts(P2, N2, 0.5))
+  dup = capjax.capturability(com, vel, capjax.make_contacts(np.vstack([P2, P2]), np.vstack([N2, N2]), 0.5))
+  scaled = capjax.capturability(com, vel, capjax.make_contacts(P2, 3.0 * N2, 0.5))
+  for r in (dup, scaled):
+    assert int(r.status) == int(base.status)
+    np.testing.assert_allclose(float(r.margin), float(base.margin), rtol=1e-9)
+
+
+def test_force_closure_is_unbounded_and_capturable():
+  res = capjax.capturability(jnp.array([0.0, 0, 1.0]), jnp.array([0.5, 0.3, 0.2]), capjax.make_contacts(hp, hn, 0.8))
+  assert int(res.status) == Status.UNBOUNDED_DECELERATION and bool(res.capturable)
