@@ -393,7 +393,8 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   has_s = st.done & st.feasible & stopped
   return Result(
       capturable=capturable,
-      margin=jnp.where(zero_out, 0.0, margin),
+      # The sign is the label's: rounding must not push a margin across 0.
+      margin=jnp.where(zero_out, 0.0, jnp.where(capturable, jnp.maximum(margin, 0.0), jnp.minimum(margin, 0.0))),
       status=status,
       alpha_end=alpha_end,
       dalpha_end=dalpha_end,

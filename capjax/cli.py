@@ -32,6 +32,7 @@ import numpy as np
 import capjax
 from capjax import scenarios
 from capjax._progress import Progress
+from capjax.batching import capturability_chunked
 from capjax.types import CentroidalState, Contacts, Result, Status
 
 GRAVITY = (0.0, 0.0, -9.81)
@@ -151,32 +152,20 @@ def label_arrays(inputs: dict, batch: int, progress: Optional[Progress] = None,
   Returns:
     Every :class:`capjax.Result` field as a NumPy array with leading dim ``N``.
   """
-  n = len(inputs["com"])
-  chunk = min(batch, n)
-  outputs = None
-  for start in range(0, n, chunk):
-    real = min(chunk, n - start)
-    idx = np.minimum(np.arange(start, start + chunk), n - 1)
-    x = {k: v[idx] for k, v in inputs.items()}
-    contacts = Contacts(points=x["points"], normals=x["normals"], mu=x["mu"], mask=x["mask"],
-                        tangents=x.get("tangents"))
-    t0 = time.perf_counter()
-    res = capjax.capturability(x["com"], x["com_vel"], contacts, x["mass"], GRAVITY)
-    res = _to_numpy(jax.block_until_ready(res))
-    elapsed = time.perf_counter() - t0
-    if outputs is None:
-      outputs = {k: np.empty((n,) + v.shape[1:], v.dtype) for k, v in res.items()}
-    for k, v in res.items():
-      outputs[k][start:start + real] = v[:real]
-    if timing is not None:
-      if start == 0:
-        timing.first_chunk, timing.n_first = elapsed, real
-      else:
-        timing.rest += elapsed
-        timing.n_rest += real
-    if progress is not None:
-      progress.update(real)
-  return outputs
+  def record(start: int, real: int, seconds: float) -> None:
+    if timing is None:
+      return
+    if start == 0:
+      timing.first_chunk, timing.n_first = seconds, real
+    else:
+      timing.rest += seconds
+      timing.n_rest += real
+
+  contacts = Contacts(points=inputs["points"], normals=inputs["normals"], mu=inputs["mu"], mask=inputs["mask"],
+                      tangents=inputs.get("tangents"))
+  res = capturability_chunked(inputs["com"], inputs["com_vel"], contacts, inputs["mass"], GRAVITY, chunk_size=batch,
+                              progress=progress or False, on_chunk=record)
+  return _to_numpy(res)
 
 
 def status_names(status: np.ndarray) -> np.ndarray:

@@ -1,0 +1,50 @@
+"""Garbage at scale, host-side chunking, and the iteration caps."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import capjax
+from capjax import Status
+
+
+def test_garbage_at_batch_1e5_stays_finite():
+  rng = np.random.default_rng(0)
+  n, k = 100_000, 8
+  pts = rng.normal(size=(n, k, 3)) * rng.choice([0.01, 1, 100], size=(n, 1, 1))
+  nrm = rng.normal(size=(n, k, 3))
+  nrm[rng.random((n, k)) < 0.02] = 0.0
+  mu = rng.uniform(-0.5, 2.0, (n, k))
+  mask = rng.random((n, k)) < 0.8
+  com = rng.normal(size=(n, 3)) * 2
+  vel = rng.normal(size=(n, 3)) * rng.choice([0, 1e-12, 1, 50], size=(n, 1))
+  bad = rng.random(n) < 0.01
+  com[bad, 0] = np.nan
+  vel[rng.random(n) < 0.01, 1] = np.inf
+  # Through jit, where values are tracers: no boundary errors, only statuses.
+  f = jax.jit(lambda *a: capjax.capturability(a[0], a[1], capjax.make_contacts(a[2], a[3], a[4], a[5])))
+  res = jax.tree_util.tree_map(np.asarray, f(com, vel, pts, nrm, mu, mask))
+  for leaf in jax.tree_util.tree_leaves(res):
+    assert leaf.shape[0] == n and np.all(np.isfinite(leaf))
+  st = res.status
+  assert np.all((st >= Status.C1) & (st <= Status.INVALID_INPUT))
+  assert np.all(st[bad] == Status.INVALID_INPUT)
+  active_bad_mu = np.any(mask & (mu <= 0), axis=1) | ~mask.any(axis=1)
+  assert np.all(st[active_bad_mu] == Status.INVALID_INPUT)
+  assert np.all(~res.capturable[st == Status.INVALID_INPUT])
+  assert np.all(res.margin[res.capturable] >= 0) and np.all(res.margin[~res.capturable] <= 0)
+
+
+def test_chunked_equals_one_call_and_keeps_order(testdata):
+  s = "s4"
+  d = {k[len(s) + 1:]: v for k, v in testdata.items() if k.startswith(s + "_")}
+  ct = capjax.make_contacts(d["points"], d["normals"], d["mu"][:, None])
+  whole = capjax.capturability(d["com"], d["com_vel"], ct, d["mass"])
+  seen = []
+  part = capjax.capturability_chunked(d["com"], d["com_vel"], ct, d["mass"], chunk_size=37,
+                                      on_chunk=lambda start, real, t: seen.append((start, real)))
+  assert seen == [(i, min(37, 100 - i)) for i in range(0, 100, 37)]
+  for f in ("status", "capturable"):  # n_pivots may differ by a degenerate pivot or two
+    np.testing.assert_array_equal(getattr(part, f), np.asarray(getattr(whole, f)))
+  for f in ("margin", "alpha_end", "final_com", "stop_time"):  # other chunk shapes may round differently
+    np.testing.assert_allclose(getattr(part, f), np.asarray(getattr(whole, f)), rtol=1e-9, atol=1e-12)
