@@ -359,20 +359,30 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   beta_m, gamma_m = jax.vmap(simplex.t_value, in_axes=(0, None))(wm.lp, layout)
   margin_32 = jnp.where(wm.out == _UNBOUNDED, config.max_margin, -g_norm * (beta_m + gamma_m * st.s_min))
 
+  # Stage 5: C3.3, the paper's suggestion: restart from the stop with the
+  # velocity reversed, up to config.max_reversals times.
+  rev = _reversals(contacts, com + alpha_zv[:, None] * v, -v, alpha_zv - st.s_max, alpha_zv - st.s_min, w.time,
+                   stopped & st.done & beyond, g_hat, g_norm, ctx, cap, P, config.max_reversals)
+
   # Verdicts.
   S = Status
   status = jnp.select(
       [invalid, zero_vel, w.out == _TIMEOUT, w.out == _C1, w.out == _C2, static_timeout, ~st.feasible, in_s,
-       beyond, (wb.out == _TIMEOUT) | (reached & (wm.out == _TIMEOUT)), reached, c322, wb.out == _C2],
+       beyond & (rev.code == _REV_TIMEOUT), beyond & (rev.code == _REV_CAPTURABLE),
+       beyond & (rev.code == _REV_FALLS), beyond, (wb.out == _TIMEOUT) | (reached & (wm.out == _TIMEOUT)), reached,
+       c322, wb.out == _C2],
       [S.INVALID_INPUT, S.ZERO_VELOCITY, S.MAX_ITERATIONS, S.C1, S.C2, S.MAX_ITERATIONS, S.NO_STATIC_REGION,
-       jnp.where(w.out == _UNBOUNDED, S.UNBOUNDED_DECELERATION, S.C3_1), S.C3_3, S.MAX_ITERATIONS, S.C3_2_1,
-       S.C3_2_2, S.C2],
+       jnp.where(w.out == _UNBOUNDED, S.UNBOUNDED_DECELERATION, S.C3_1), S.MAX_ITERATIONS, S.C3_3_CAPTURABLE,
+       S.C3_3_NOT_CAPTURABLE, S.C3_3, S.MAX_ITERATIONS, S.C3_2_1, S.C3_2_2, S.C2],
       S.MAX_ITERATIONS).astype(jnp.int32)
   capturable = ((status == S.C3_1) | (status == S.C3_2_1) | (status == S.UNBOUNDED_DECELERATION)
-                | ((status == S.ZERO_VELOCITY) & st.feasible))
+                | (status == S.C3_3_CAPTURABLE) | ((status == S.ZERO_VELOCITY) & st.feasible))
+  is_rev = (status == S.C3_3_CAPTURABLE) | (status == S.C3_3_NOT_CAPTURABLE)
   margin = jnp.select(
-      [status == S.C1, status == S.C2, status == S.C3_1, status == S.UNBOUNDED_DECELERATION, status == S.C3_2_1],
-      [-w.dalpha, -jnp.where(c32, wb.dalpha, w.dalpha), -w.acc, jnp.full(B, config.max_margin, dt), margin_32],
+      [status == S.C1, status == S.C2, status == S.C3_1, status == S.UNBOUNDED_DECELERATION, status == S.C3_2_1,
+       is_rev],
+      [-w.dalpha, -jnp.where(c32, wb.dalpha, w.dalpha), -w.acc, jnp.full(B, config.max_margin, dt), margin_32,
+       rev.margin],
       0.0)
   back = c32
   # Derivatives of the main path (C1, C2, C3.1) through the replayed walk;
@@ -389,7 +399,13 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   zero_out = invalid | zero_vel
   alpha_end = jnp.where(zero_out, 0.0, alpha_end)
   dalpha_end = jnp.where(zero_out, 0.0, dalpha_end)
-  stop_time = jnp.where(zero_out, 0.0, jnp.where(back, wb.time, w.time))
+  stop_time = jnp.where(zero_out, 0.0, jnp.where(back, wb.time, jnp.where(is_rev, rev.time, w.time)))
+  # After reversals the end is off the initial line's forward ray: report it
+  # along the original v (dalpha_end may then be negative).
+  final_com = jnp.where(is_rev[:, None], rev.com, com + alpha_end[:, None] * v)
+  final_com_vel = jnp.where(is_rev[:, None], rev.com_vel, dalpha_end[:, None] * v)
+  alpha_end = jnp.where(is_rev, jnp.sum((rev.com - com) * v, -1), alpha_end)
+  dalpha_end = jnp.where(is_rev, jnp.sum(rev.com_vel * v, -1), dalpha_end)
   has_s = st.done & st.feasible & stopped
   return Result(
       capturable=capturable,
@@ -398,14 +414,99 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
       status=status,
       alpha_end=alpha_end,
       dalpha_end=dalpha_end,
-      final_com=com + alpha_end[:, None] * v,
-      final_com_vel=dalpha_end[:, None] * v,
+      final_com=final_com,
+      final_com_vel=final_com_vel,
       stop_time=stop_time,
       s_min=jnp.where(has_s, st.s_min, 0.0),
       s_max=jnp.where(has_s, st.s_max, 0.0),
-      n_pivots=w.n_pivots + st.n_pivots + wb.n_pivots + jnp.where(reached, wm.n_pivots - w.n_pivots, 0),
-      n_pieces=w.n_pieces + wb.n_pieces,
+      n_pivots=(w.n_pivots + st.n_pivots + wb.n_pivots + jnp.where(reached, wm.n_pivots - w.n_pivots, 0)
+                + rev.n_pivots),
+      n_pieces=w.n_pieces + wb.n_pieces + rev.n_pieces,
   )
+
+
+_REV_NONE, _REV_CAPTURABLE, _REV_FALLS, _REV_UNRESOLVED, _REV_TIMEOUT = range(5)
+
+
+class _Reversal(NamedTuple):
+  """Outcome of the C3.3 restarts, per state (``code`` is a ``_REV_*``)."""
+
+  code: jax.Array
+  margin: jax.Array
+  com: jax.Array  # (B, 3) where the last walk ended [m]
+  com_vel: jax.Array  # (B, 3) its velocity there [m/s]
+  time: jax.Array
+  n_pivots: jax.Array
+  n_pieces: jax.Array
+
+
+def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, ctx: _Ctx, cap, P, n_rev) -> _Reversal:
+  """Restarts a stop beyond the static interval with the velocity reversed (C3.3).
+
+  At such a stop every feasible acceleration points back towards the interval
+  (0 is infeasible and the walk was decelerating), so the min-walk of the
+  reversed line, started at rest, applies the least acceleration towards the
+  interval and the largest deceleration inside it. It stops inside the
+  interval (capturable), ends in C1 / C2, or overshoots beyond its far side,
+  and then the next restart reverses again.
+
+  Args:
+    origin, direction: ``(B, 3)`` the stop and the reversed direction.
+    lo, hi: ``(B,)`` the static interval in the reversed line's coordinate.
+    time: ``(B,)`` time already elapsed; alive: ``(B,)`` states in C3.3.
+  """
+  B = origin.shape[0]
+  dt = origin.dtype
+  zero = jnp.zeros(B, dt)
+  i0 = jnp.zeros(B, jnp.int32)
+  code = jnp.where(alive, _REV_UNRESOLVED, _REV_NONE).astype(jnp.int32)
+  out = _Reversal(code=code, margin=zero, com=origin, com_vel=jnp.zeros_like(origin), time=time, n_pivots=i0,
+                  n_pieces=i0)
+  init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
+  sg = jax.lax.stop_gradient
+  z3 = jnp.zeros_like(origin)
+  b0 = jnp.concatenate([-g_hat, z3], -1)
+  for _ in range(n_rev):
+    c_r, v_r, lo_r, hi_r, live = origin, direction, lo, hi, alive
+
+    def walk(_):
+      W = sg(cones.wrench_matrix(contacts, c_r))
+      lp = init(W, sg(-jnp.concatenate([v_r, z3], -1)), sg(b0), sg(jnp.concatenate([z3, jnp.cross(g_hat, v_r)], -1)),
+                0.0, 1.0, ctx.tol)
+      return _run_walk(_new_walk(lp, zero, live, P), sg(g_norm), zero + ctx.max_alpha, True, ctx, cap)
+
+    def skip(_):
+      n = ctx.layout.n_cols
+      lp = simplex.LP(T=jnp.zeros((B, simplex.ROW_D2 + 1, n), dt), basis=jnp.zeros((B, simplex.N_ROWS), jnp.int32),
+                      t_row=i0, has_t=jnp.zeros(B, bool))
+      return _new_walk(lp, zero, jnp.zeros(B, bool), P)
+
+    wr = jax.lax.cond(jnp.any(live), walk, skip, None)
+    az = wr.alpha
+    tol_a = ctx.tol * (1.0 + jnp.abs(az))
+    stop = live & ((wr.out == _STOP) | (wr.out == _UNBOUNDED))
+    in_s = stop & (lo_r - tol_a <= az) & (az <= hi_r + tol_a)
+    over = stop & (az > hi_r + tol_a)
+    falls = live & (((wr.out == _C1) | (wr.out == _C2)) | (stop & ~in_s & ~over))
+    timeout = live & (wr.out == _TIMEOUT)
+    done = in_s | falls | timeout
+    end = c_r + az[:, None] * v_r
+    code = jnp.where(in_s, _REV_CAPTURABLE, jnp.where(falls, _REV_FALLS, jnp.where(timeout, _REV_TIMEOUT, out.code)))
+    margin = jnp.where(in_s, -wr.acc, jnp.where(falls & ~stop, -wr.dalpha, jnp.where(falls, 0.0, out.margin)))
+    moved = done | over
+    out = _Reversal(
+        code=code.astype(jnp.int32), margin=margin,
+        com=jnp.where(moved[:, None], end, out.com),
+        com_vel=jnp.where(done[:, None], wr.dalpha[:, None] * v_r, out.com_vel),
+        time=out.time + jnp.where(live, wr.time, 0.0),
+        n_pivots=out.n_pivots + jnp.where(live, wr.n_pivots, 0),
+        n_pieces=out.n_pieces + jnp.where(live, wr.n_pieces, 0))
+    # Overshoot: stopped beyond the far side; reverse again from there.
+    origin = jnp.where(over[:, None], end, origin)
+    direction = jnp.where(over[:, None], -v_r, direction)
+    lo, hi = jnp.where(over, az - hi_r, lo), jnp.where(over, az - lo_r, hi)
+    alive = over
+  return out
 
 
 def _masked_while(body, carry, running, cap):

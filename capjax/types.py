@@ -46,8 +46,9 @@ class Status(enum.IntEnum):
   #: capturable.
   C3_2_2 = 5
   #: C3.3: the CoM stopped beyond the static interval (e.g. hanging below the
-  #: contacts). The paper leaves this case unhandled; capjax reports
-  #: ``capturable=False`` for it. Check the status before trusting the label.
+  #: contacts), and ``Config.max_reversals`` restarts with the velocity reversed
+  #: (the paper's suggestion, see C3_3_CAPTURABLE) did not settle it. The label
+  #: is unknown; capjax reports ``capturable=False``.
   C3_3 = 6
   #: The deceleration along the velocity is unbounded (the velocity points into
   #: the support): the CoM stops at once, and the start is statically
@@ -62,8 +63,18 @@ class Status(enum.IntEnum):
   #: The pivot or step cap of ``Config`` was reached before a verdict. Not
   #: capturable (the label is unknown); outputs are finite.
   MAX_ITERATIONS = 10
-  #: The input was not finite, had mu <= 0 or no active contact.
+  #: The input was not finite, had mu <= 0, a zero normal, mass <= 0 or no
+  #: active contact.
   INVALID_INPUT = 11
+  #: C3.3 settled: from the stop beyond the static interval, the restart with
+  #: the velocity reversed (every feasible acceleration there points back)
+  #: applies the least acceleration towards the interval and the largest
+  #: deceleration inside it, and stops inside it. Capturable; margin
+  #: ``-ddalpha_min`` of the reversed walk at its stop.
+  C3_3_CAPTURABLE = 12
+  #: C3.3 settled the other way: the reversed walk ends in C1 or C2 (margin
+  #: ``-dalpha`` there) or stops short of the interval (margin 0).
+  C3_3_NOT_CAPTURABLE = 13
 
 
 @_pytree
@@ -171,6 +182,8 @@ class Config:
     max_iterations: cap on each stage's loop (walk, static interval, walk
       back, margin): each iteration is one simplex pivot or one integrated
       linear piece. A state that needs more ends with ``Status.MAX_ITERATIONS``.
+    max_reversals: restarts with the velocity reversed allowed for C3.3
+      (each one a walk of its own); 0 reports every C3.3 as such.
     max_pieces: cap on the linear pieces of ddalpha_min one walk may
       integrate (their bases are kept for the derivatives). More also gives
       ``Status.MAX_ITERATIONS``.
@@ -192,6 +205,7 @@ class Config:
 
   max_iterations: int = 120
   max_pieces: int = 24
+  max_reversals: int = 2
   zero_velocity_tol: float = 1e-9
   feasibility_tol: Optional[float] = None
   max_margin: float = 1e3

@@ -20,6 +20,7 @@ NAMES = {
     "C3.3": Status.C3_3, "UNBOUNDED_DECELERATION": Status.UNBOUNDED_DECELERATION,
     "ZERO_VELOCITY": Status.ZERO_VELOCITY, "NO_STATIC_REGION": Status.NO_STATIC_REGION,
 }
+VALID = [s.value for s in NAMES.values()] + [Status.C3_3_CAPTURABLE, Status.C3_3_NOT_CAPTURABLE]
 
 
 def _engine(state, dtype):
@@ -57,10 +58,14 @@ def test_agrees_with_reference(random_case, dtype, min_agree):
   res = _engine(state, dtype)
   n = len(ref["status"])
   # Every state gets a status of the algorithm and finite outputs.
-  assert np.all(np.isin(res.status, [s.value for s in NAMES.values()])), collections.Counter(res.status.tolist())
+  assert np.all(np.isin(res.status, VALID)), collections.Counter(res.status.tolist())
   for field in ("margin", "alpha_end", "dalpha_end", "stop_time", "final_com", "final_com_vel", "s_min", "s_max"):
     assert np.all(np.isfinite(getattr(res, field))), field
-  agree = res.capturable == ref["capturable"]
+  # The oracle leaves C3.3 unhandled (not capturable); the engine settles some
+  # of them by reversing the velocity: those are checked on their status only.
+  c33 = ref["status"] == "C3.3"
+  assert np.all(np.isin(res.status[c33], [Status.C3_3, Status.C3_3_CAPTURABLE, Status.C3_3_NOT_CAPTURABLE]))
+  agree = (res.capturable == ref["capturable"]) | c33
   rate = agree.mean()
   bad = np.flatnonzero(~agree)
   # A disagreement is acceptable only on the decision boundary: a relative
@@ -74,14 +79,15 @@ def test_agrees_with_reference(random_case, dtype, min_agree):
     assert not off_boundary, f"disagreements away from the boundary: {off_boundary}"
     # Statuses and margins agree wherever the labels do.
     status_ref = np.array([NAMES[s] for s in ref["status"]])
-    same = agree & (res.status == status_ref)
+    same = agree & ((res.status == status_ref) | c33)
     assert same.mean() >= min_agree, collections.Counter(zip(status_ref[~same].tolist(), res.status[~same].tolist()))
-    fin = same & np.isfinite(ref["margin"])
+    fin = same & ~c33 & np.isfinite(ref["margin"])
     err = np.abs(res.margin - ref["margin"]) / np.maximum(np.abs(ref["margin"]), 1e-3)
     worst = np.argsort(-np.where(fin, err, 0))[:5]
     assert np.all(err[fin] <= 1e-6), [(int(i), res.margin[i], ref["margin"][i]) for i in worst]
     unb = same & (status_ref == Status.UNBOUNDED_DECELERATION)
     assert np.all(res.margin[unb] == capjax.Config().max_margin)
+    same = same & ~c33
     end_err = np.abs(res.alpha_end - ref["alpha_end"])[same]
     assert np.all(end_err <= 1e-6 * np.maximum(1.0, np.abs(ref["alpha_end"][same])))
 
@@ -98,14 +104,16 @@ def test_outside_testdata(testdata, setting, dtype):
   case_to_status = {"C1": Status.C1, "C2": Status.C2, "C3.1": Status.C3_1, "C3.3": Status.C3_3,
                     "unbounded-decel": Status.UNBOUNDED_DECELERATION}
   expected = np.array([case_to_status[c] for c in d["case"]])
-  match = res.status == expected
+  c33 = d["case"] == "C3.3"
+  assert np.all(np.isin(res.status[c33], [Status.C3_3, Status.C3_3_CAPTURABLE, Status.C3_3_NOT_CAPTURABLE]))
+  match = (res.status == expected) | c33
   if dtype == jnp.float64:
     assert match.all(), [(int(i), d["case"][i], Status(res.status[i]).name) for i in np.flatnonzero(~match)]
   else:
     assert match.mean() >= 0.98
   labelled = d["label"] != "unhandled"
   assert np.mean((res.capturable == (d["label"] == "capturable"))[labelled]) >= (1.0 if dtype == jnp.float64 else 0.98)
-  fin = match & np.isfinite(d["margin"])
+  fin = match & ~c33 & np.isfinite(d["margin"])
   rtol = 1e-6 if dtype == jnp.float64 else 2e-3
   np.testing.assert_allclose(res.margin[fin], d["margin"][fin], rtol=rtol, atol=rtol * 1e-2)
   np.testing.assert_allclose(res.alpha_end[fin], d["alpha_end"][fin], rtol=rtol, atol=rtol * 1e-2)

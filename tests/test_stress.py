@@ -27,7 +27,7 @@ def test_garbage_at_batch_1e5_stays_finite():
   for leaf in jax.tree_util.tree_leaves(res):
     assert leaf.shape[0] == n and np.all(np.isfinite(leaf))
   st = res.status
-  assert np.all((st >= Status.C1) & (st <= Status.INVALID_INPUT))
+  assert np.all(np.isin(st, [s.value for s in Status]))
   assert np.all(st[bad] == Status.INVALID_INPUT)
   active_bad_mu = np.any(mask & (mu <= 0), axis=1) | ~mask.any(axis=1)
   assert np.all(st[active_bad_mu] == Status.INVALID_INPUT)
