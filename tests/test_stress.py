@@ -14,7 +14,8 @@ def test_garbage_at_batch_1e5_stays_finite():
   pts = rng.normal(size=(n, k, 3)) * rng.choice([0.01, 1, 100], size=(n, 1, 1))
   nrm = rng.normal(size=(n, k, 3))
   nrm[rng.random((n, k)) < 0.02] = 0.0
-  mu = rng.uniform(-0.5, 2.0, (n, k))
+  mu = rng.uniform(0.01, 2.0, (n, k))
+  mu[rng.random((n, k)) < 0.002] = -0.3
   mask = rng.random((n, k)) < 0.8
   com = rng.normal(size=(n, 3)) * 2
   vel = rng.normal(size=(n, 3)) * rng.choice([0, 1e-12, 1, 50], size=(n, 1))
@@ -33,6 +34,9 @@ def test_garbage_at_batch_1e5_stays_finite():
   assert np.all(st[active_bad_mu] == Status.INVALID_INPUT)
   assert np.all(~res.capturable[st == Status.INVALID_INPUT])
   assert np.all(res.margin[res.capturable] >= 0) and np.all(res.margin[~res.capturable] <= 0)
+  # Most garbage is valid input: the algorithm itself ran on it.
+  assert np.mean(st == Status.INVALID_INPUT) < 0.2
+  print(dict(zip(*np.unique(st, return_counts=True))))
 
 
 def test_chunked_equals_one_call_and_keeps_order(testdata):
