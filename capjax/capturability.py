@@ -1,6 +1,6 @@
 """Algorithms 1-2 of the paper: the walk along alpha, the static interval, the margin.
 
-A batch is judged in up to four stages, each a ``while_loop`` with a fixed cap
+A batch is judged in up to five stages, each a ``while_loop`` with a fixed cap
 (``Config.max_iterations``) over a carry pytree, in the manner of MJX's solver.
 Every iteration of a stage does, for every state still running, one simplex
 pivot or one event of the algorithm, through a ``vmap``-ped per-state body;
@@ -19,6 +19,9 @@ is skipped (``lax.cond``).
    ``s_min``.
 4. **Margin** (C3.2.1 only): the stage-1 tableau, repaired to ``alpha = s_min`` by
    dual pivots, gives ``-ddalpha_min(s_min)``.
+5. **Reversals** (C3.3 only, the paper's suggestion): from a stop beyond the
+   static interval, walks again with the velocity reversed, at most
+   ``Config.max_reversals`` times, on a compact sub-batch of those states.
 
 All LPs are built in units where ``|g| = 1`` and with moments about the initial
 CoM, so every tableau entry is O(1) and the result does not depend on where
@@ -257,7 +260,6 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, w: _Walk, t_row, layout: simplex.L
   return alpha, dalpha, time, acc
 
 
-_DEBUG = False
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
@@ -278,9 +280,7 @@ def _walk_path_jvp(layout, max_alpha, primals, tangents):
   d_data = tangents[0]
   out = _walk_path(data, w, t_row, layout, max_alpha)
   replay = jax.vmap(_replay_walk, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, None, None))
-  prim, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha), (data,), (d_data,))
-  if _DEBUG:
-    jax.debug.print("replay {} loop {}", prim, out)
+  _, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha), (data,), (d_data,))
   return out, tan
 
 
@@ -361,8 +361,10 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
 
   # Stage 5: C3.3, the paper's suggestion: restart from the stop with the
   # velocity reversed, up to config.max_reversals times.
-  rev = _reversals(contacts, com + alpha_zv[:, None] * v, -v, alpha_zv - st.s_max, alpha_zv - st.s_min, w.time,
-                   stopped & st.done & beyond, g_hat, g_norm, ctx, cap, P, config.max_reversals)
+  c33 = stopped & st.done & beyond
+  rev_in = (contacts, com + alpha_zv[:, None] * v, -v, alpha_zv - st.s_max, alpha_zv - st.s_min, w.time, g_hat, g_norm)
+  rev_fn = lambda x, alive: _reversals(*x[:6], alive, *x[6:], ctx, cap, P, config.max_reversals)
+  rev = _on_few(c33, rev_fn, rev_in, jax.eval_shape(rev_fn, rev_in, c33))
 
   # Verdicts.
   S = Status
@@ -423,6 +425,32 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
                 + rev.n_pivots),
       n_pieces=w.n_pieces + wb.n_pieces + rev.n_pieces,
   )
+
+
+def _on_few(mask, fn, inputs, out_shape, size=None):
+  """``fn(inputs, alive)`` for the states where ``mask`` holds, run on a compact sub-batch.
+
+  Rare stages (C3.3 restarts) would otherwise run a whole loop over every lane
+  of a chunk for the sake of one or two. The states in ``mask`` are gathered
+  into a batch of ``size`` (all states when there are more), ``fn`` runs on it,
+  and its per-state outputs are scattered back; states outside ``mask`` get
+  zeros. ``out_shape`` is ``fn``'s output structure (``jax.eval_shape``).
+  """
+  B = mask.shape[0]
+  size = size or max(8, B // 16)
+  zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), out_shape)
+  if size >= B:
+    return fn(inputs, mask)
+
+  def few(_):
+    idx = jnp.nonzero(mask, size=size, fill_value=B)[0]
+    sub = jax.tree_util.tree_map(lambda x: x[jnp.minimum(idx, B - 1)], inputs)
+    out = fn(sub, idx < B)
+    return jax.tree_util.tree_map(lambda z, o: z.at[idx].set(o, mode="drop"), zeros, out)
+
+  count = jnp.sum(mask)
+  branch = jnp.where(count == 0, 0, jnp.where(count <= size, 1, 2))
+  return jax.lax.switch(branch, [lambda _: zeros, few, lambda _: fn(inputs, mask)], None)
 
 
 _REV_NONE, _REV_CAPTURABLE, _REV_FALLS, _REV_UNRESOLVED, _REV_TIMEOUT = range(5)

@@ -180,6 +180,21 @@ def _first(mask):
   return jnp.argmax(mask).astype(jnp.int32)
 
 
+def _min_ratio(ratio, cand, magnitude, order, bland, tol):
+  """The ratio test: the smallest ``ratio`` among ``cand``, and its index.
+
+  Ties (within ``tol``) go to the largest pivot ``magnitude`` (numerically
+  safest) under Dantzig's rule, or to the smallest ``order`` (basic or column
+  index) under Bland's rule, which cannot cycle.
+  """
+  ratio = jnp.where(cand, ratio, jnp.inf)
+  rmin = jnp.min(ratio)
+  ties = cand & (ratio <= rmin + tol)
+  i_dantzig = jnp.argmax(jnp.where(ties, magnitude, -1.0))
+  i_bland = jnp.argmin(jnp.where(ties, order, jnp.iinfo(jnp.int32).max))
+  return jnp.where(bland, i_bland, i_dantzig).astype(jnp.int32), rmin
+
+
 def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
   """Primal simplex pricing and ratio test, on phase-1 costs where ``phase1`` holds."""
   T = lp.T
@@ -198,12 +213,7 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
   pos = col > tol
   cand = not_t & (pos | art_zero_block)
   ratio = jnp.where(art_zero_block, 0.0, x / jnp.where(pos, col, 1.0))
-  ratio = jnp.where(cand, ratio, jnp.inf)
-  rmin = jnp.min(ratio)
-  ties = cand & (ratio <= rmin + tol)
-  r_dantzig = jnp.argmax(jnp.where(ties, jnp.abs(col), -1.0)).astype(jnp.int32)
-  r_bland = jnp.argmin(jnp.where(ties, lp.basis, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
-  r = jnp.where(bland, r_bland, r_dantzig)
+  r, rmin = _min_ratio(ratio, cand, jnp.abs(col), lp.basis, bland, tol)
   any_out = jnp.any(cand)
   return Choice(
       found=any_in & any_out,
@@ -248,11 +258,8 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   row = T[r] * s[r]
   d = jnp.maximum(T[ROW_D2], 0.0)
   elig = layout.is_lam() & (row < -tol)
-  ratio = jnp.where(elig, d / jnp.where(elig, -row, 1.0), jnp.inf)
-  rmin = jnp.min(ratio)
-  ties = elig & (ratio <= rmin + tol)
-  j_dantzig = jnp.argmax(jnp.where(ties, jnp.abs(row), -1.0)).astype(jnp.int32)
-  j = jnp.where(bland, _first(ties), j_dantzig)
+  ratio = d / jnp.where(elig, -row, 1.0)
+  j, rmin = _min_ratio(ratio, elig, jnp.abs(row), jnp.arange(layout.n_cols), bland, tol)
   any_in = jnp.any(elig)
   return Choice(
       found=any_out & any_in,
