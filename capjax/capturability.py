@@ -86,10 +86,6 @@ class _Static(NamedTuple):
   n_iter: jax.Array
 
 
-def _select(pred, a, b):
-  return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
-
-
 class _Ctx(NamedTuple):
   """Static numbers shared by the per-state bodies."""
 
