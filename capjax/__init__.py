@@ -1,15 +1,28 @@
 """capjax: batched, differentiable zero-step capturability in JAX."""
 
-from capjax import scenarios
+from capjax import baselines, metrics, scenarios
+from capjax.baselines import (capture_point, capture_point_margin, convex_hull, polygon_signed_distance,
+                              static_equilibrium_robustness, support_polygon)
 from capjax.batching import capturability_chunked
 from capjax.capturability import capturability
 from capjax.cones import concat_contacts, generators, rectangle_contacts, wrench_matrix
-from capjax.types import CentroidalState, Config, Contacts, Result, Status, make_contacts
+from capjax.types import (CentroidalState, Config, Contacts, Polygon, PolygonStatus, Result, Status,
+                          make_contacts)
 
 __all__ = [
     "capturability",
     "capturability_chunked",
     "scenarios",
+    "baselines",
+    "metrics",
+    "capture_point",
+    "capture_point_margin",
+    "convex_hull",
+    "support_polygon",
+    "polygon_signed_distance",
+    "static_equilibrium_robustness",
+    "Polygon",
+    "PolygonStatus",
     "CentroidalState",
     "Config",
     "Contacts",

@@ -21,6 +21,53 @@ from capjax.capturability import capturability
 from capjax.types import CentroidalState, Config, Contacts, Result
 
 
+def map_chunked(fn: Callable[..., dict], arrays: dict, *, chunk_size: int, progress: bool | Progress = False,
+                on_chunk: Optional[Callable[[int, int, float], None]] = None, label: str = "states") -> dict:
+  """``fn(**arrays)`` over leading-dim chunks of host arrays, as NumPy arrays.
+
+  Args:
+    fn: maps a dict of arrays with leading dim ``chunk`` (as keyword
+      arguments) to a dict of arrays with the same leading dim.
+    arrays: NumPy arrays sharing a leading dim ``N``.
+    chunk_size: states per call; every call gets exactly ``min(chunk_size, N)``
+      (the last chunk is padded), so a jitted ``fn`` compiles once.
+    progress: ``True`` (a bar on stderr when it is a terminal) or a
+      :class:`capjax._progress.Progress` to advance.
+    on_chunk: called as ``on_chunk(start, n_real, seconds)`` after each chunk.
+    label: the progress bar's title.
+
+  Returns:
+    ``fn``'s outputs for all ``N`` states, in order, padding dropped.
+  """
+  if chunk_size < 1:
+    raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+  arrays = {k: np.asarray(v) for k, v in arrays.items()}
+  n = len(next(iter(arrays.values())))
+  chunk = min(chunk_size, n)
+  bar = Progress(n, label, unit="states") if progress is True else (progress or None)
+  out = None
+  try:
+    for start in range(0, n, chunk):
+      real = min(chunk, n - start)
+      idx = np.minimum(np.arange(start, start + chunk), n - 1)
+      t0 = time.perf_counter()
+      res = jax.block_until_ready(fn(**{k: v[idx] for k, v in arrays.items()}))
+      seconds = time.perf_counter() - t0
+      leaves = {k: np.asarray(v) for k, v in res.items()}
+      if out is None:
+        out = {k: np.empty((n,) + v.shape[1:], v.dtype) for k, v in leaves.items()}
+      for k, v in leaves.items():
+        out[k][start:start + real] = v[:real]
+      if on_chunk is not None:
+        on_chunk(start, real, seconds)
+      if bar is not None:
+        bar.update(real)
+  finally:
+    if progress is True and bar is not None:
+      bar.close()
+  return out
+
+
 def capturability_chunked(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None,
                           gravity=(0.0, 0.0, -9.81), *, chunk_size: int = 100_000, config: Config = Config(),
                           progress: bool | Progress = False,
@@ -41,40 +88,25 @@ def capturability_chunked(com, com_vel=None, contacts: Optional[Contacts] = None
   """
   if isinstance(com, CentroidalState):
     com, com_vel, contacts, mass = com.com, com.com_vel, com.contacts, com.mass
-  if chunk_size < 1:
-    raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
   com, com_vel = np.asarray(com), np.asarray(com_vel)
   n = com.shape[0]
   if com.ndim != 2 or com_vel.shape != com.shape:
     raise ValueError(f"com and com_vel must both be (N, 3), got {com.shape} and {com_vel.shape}")
-  fields = {"points": contacts.points, "normals": contacts.normals, "mu": contacts.mu, "mask": contacts.mask}
+  arrays = {"com": com, "com_vel": com_vel, "points": contacts.points, "normals": contacts.normals,
+            "mu": contacts.mu, "mask": contacts.mask}
   if contacts.tangents is not None:
-    fields["tangents"] = contacts.tangents
-  fields = {k: np.asarray(v) for k, v in fields.items()}
-  mass = None if mass is None else np.broadcast_to(np.asarray(mass), (n,))
-  chunk = min(chunk_size, n)
-  bar = Progress(n, "capturability", unit="states") if progress is True else (progress or None)
-  out = None
+    arrays["tangents"] = contacts.tangents
+  if mass is not None:
+    arrays["mass"] = np.broadcast_to(np.asarray(mass), (n,))
+
+  def judge(com, com_vel, points, normals, mu, mask, tangents=None, mass=None):
+    c = Contacts(points=points, normals=normals, mu=mu, mask=mask, tangents=tangents)
+    return vars(capturability(com, com_vel, c, mass, gravity, config=config))
+
+  bar = Progress(n, "capturability", unit="states") if progress is True else progress
   try:
-    for start in range(0, n, chunk):
-      real = min(chunk, n - start)
-      idx = np.minimum(np.arange(start, start + chunk), n - 1)
-      c = Contacts(points=fields["points"][idx], normals=fields["normals"][idx], mu=fields["mu"][idx],
-                   mask=fields["mask"][idx], tangents=fields["tangents"][idx] if "tangents" in fields else None)
-      t0 = time.perf_counter()
-      res = jax.block_until_ready(capturability(com[idx], com_vel[idx], c, None if mass is None else mass[idx],
-                                                gravity, config=config))
-      seconds = time.perf_counter() - t0
-      leaves = {k: np.asarray(v) for k, v in vars(res).items()}
-      if out is None:
-        out = {k: np.empty((n,) + v.shape[1:], v.dtype) for k, v in leaves.items()}
-      for k, v in leaves.items():
-        out[k][start:start + real] = v[:real]
-      if on_chunk is not None:
-        on_chunk(start, real, seconds)
-      if bar is not None:
-        bar.update(real)
+    out = map_chunked(judge, arrays, chunk_size=chunk_size, progress=bar, on_chunk=on_chunk)
   finally:
-    if progress is True and bar is not None:
+    if progress is True:
       bar.close()
   return Result(**out)

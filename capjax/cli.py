@@ -4,7 +4,8 @@ Subcommands:
 
 * ``capjax label``: generate random multi-contact states
   (:func:`capjax.scenarios.random_multi_contact`), judge them with
-  :func:`capjax.capturability`, and write ``labels.npz`` + ``README.txt`` into
+  :func:`capjax.capturability` and the two capture-point baselines
+  (:mod:`capjax.baselines`), and write ``labels.npz`` + ``README.txt`` into
   ``--out``, with a summary on stdout.
 
 Run ``capjax COMMAND --help`` for the options. :func:`main` takes the argument
@@ -32,7 +33,8 @@ import numpy as np
 import capjax
 from capjax import scenarios
 from capjax._progress import Progress
-from capjax.batching import capturability_chunked
+from capjax import baselines
+from capjax.batching import capturability_chunked, map_chunked
 from capjax.types import CentroidalState, Contacts, Result, Status
 
 GRAVITY = (0.0, 0.0, -9.81)
@@ -91,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
   label.add_argument("--batch", type=_int_at_least(1), default=10000, metavar="B",
                      help="states per engine call; one compilation serves every chunk (default: 10000)")
   label.add_argument("--mu", type=_positive_float, default=0.5, help="friction coefficient (default: 0.5)")
+  label.add_argument("--no-baselines", dest="baselines", action="store_false",
+                     help="skip the two capture-point baseline margins (columns cp_margin_*)")
   label.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
                      help="progress bar on stderr: auto = only when stderr is a terminal (default: auto)")
   label.set_defaults(func=_label, dtype="float64")
@@ -117,6 +121,7 @@ class LabelTiming:
   rest: float = 0.0  # the other chunks: compiled already
   n_first: int = 0  # states in the first chunk
   n_rest: int = 0
+  baselines: float = 0.0  # the two capture-point margins, compilation included
   total: float = 0.0
 
 
@@ -168,6 +173,31 @@ def label_arrays(inputs: dict, batch: int, progress: Optional[Progress] = None,
   return _to_numpy(res)
 
 
+#: The baseline columns of labels.npz and what they hold.
+BASELINE_DOCS = {
+    "cp_margin_convex_hull": "``(...)`` signed distance [m] from the capture point (eq. 14, CoM height over the "
+                             "mean height of the active contacts) to the boundary of the convex hull of the "
+                             "contact points' ground projection, positive inside (the paper's first baseline).",
+    "cp_margin_support_polygon": "``(...)`` signed distance [m] from the capture point to the boundary of the "
+                                 "multi-contact support polygon (Bretl & Lall), positive inside (the paper's "
+                                 "second baseline).",
+}
+
+
+@jax.jit
+def _baseline_margins(com, com_vel, points, normals, mu, mask, tangents=None):
+  c = Contacts(points=points, normals=normals, mu=mu, mask=mask, tangents=tangents)
+  return {f"cp_margin_{region}": baselines.capture_point_margin(com, com_vel, c, region, GRAVITY)
+          for region in baselines.REGIONS}
+
+
+def baseline_arrays(inputs: dict, batch: int, progress: Optional[Progress] = None) -> dict:
+  """The two capture-point baseline margins of every state, in chunks of ``batch``."""
+  keys = ("com", "com_vel", "points", "normals", "mu", "mask", "tangents")
+  return map_chunked(_baseline_margins, {k: inputs[k] for k in keys if k in inputs}, chunk_size=batch,
+                     progress=progress or False)
+
+
 def status_names(status: np.ndarray) -> np.ndarray:
   """The :class:`capjax.Status` name of each code (``"UNKNOWN"`` for any other value)."""
   status = np.asarray(status)
@@ -195,6 +225,12 @@ def summarize(outputs: dict, timing: LabelTiming) -> str:
     m = outputs["margin"][sel]
     row = "".join(f"{q:>10.4g}" for q in np.quantile(m, QUANTILES)) if m.size else f"{'-':>10}" * len(QUANTILES)
     lines.append(f"{f'{title} (n={m.size})':<28}{row}")
+  for key in BASELINE_DOCS:
+    if key in outputs:
+      m = outputs[key]
+      agree = np.mean((m > 0) == outputs["capturable"])
+      lines.append(f"{key + ' [m]':<28}" + "".join(f"{q:>10.4g}" for q in np.quantile(m, QUANTILES))
+                   + f"   sign agrees with the label: {100 * agree:.1f}%")
   lines.append("")
   lines.append(f"generation: {timing.generation:.2f} s")
   lines.append(f"first chunk: {timing.n_first} states in {timing.first_chunk:.2f} s (includes compilation)")
@@ -204,6 +240,8 @@ def summarize(outputs: dict, timing: LabelTiming) -> str:
   else:
     lines.append(f"labelling: {timing.n_first / timing.first_chunk:,.0f} states/s (a single chunk: this rate "
                  "includes compilation; use a smaller --batch for a compiled-only rate)")
+  if "cp_margin_convex_hull" in outputs:
+    lines.append(f"baselines (capture-point margins): {timing.baselines:.2f} s, compilation included")
   lines.append(f"total: {timing.total:.2f} s")
   return "\n".join(lines)
 
@@ -248,6 +286,7 @@ def _member_docs(enum_cls) -> dict:
 def readme_text(arrays: dict, settings: dict) -> str:
   """``README.txt`` for ``labels.npz``: every key with its dtype, shape and meaning."""
   docs = {**_attribute_docs(CentroidalState), **_attribute_docs(Contacts), **_attribute_docs(Result)}
+  docs.update(BASELINE_DOCS)
   docs["status_name"] = "``(...)`` str: the :class:`capjax.Status` name of ``status`` (see below)."
   docs["gravity"] = "``(3,)`` the gravity acceleration used [m/s^2]."
   docs["settings"] = "``()`` str: JSON of the generation settings (the table at the top)."
@@ -319,6 +358,11 @@ def _label(args: argparse.Namespace) -> int:
     enabled = {"auto": None, "always": True, "never": False}[args.progress]
     with Progress(args.n, "label", unit="states", enabled=enabled) as bar:
       outputs = label_arrays(inputs, args.batch, bar, timing)
+    if args.baselines:
+      t0 = time.perf_counter()
+      with Progress(args.n, "baselines", unit="states", enabled=enabled) as bar:
+        outputs.update(baseline_arrays(inputs, args.batch, bar))
+      timing.baselines = time.perf_counter() - t0
   outputs["status_name"] = status_names(outputs["status"])
   arrays = {**inputs, "gravity": np.asarray(GRAVITY, dtype), **outputs, "settings": np.array(json.dumps(settings))}
   np.savez_compressed(out_dir / "labels.npz", **arrays)

@@ -180,6 +180,16 @@ def _first(mask):
   return jnp.argmax(mask).astype(jnp.int32)
 
 
+def pivot_tol(v, cand, tol):
+  """The smallest pivot magnitude accepted among the entries ``v`` where ``cand`` holds.
+
+  Relative to the largest candidate entry (at least ``tol``): a pivot 1e-9 times
+  smaller than its neighbours is rounding noise, and pivoting on it (Bland's
+  rule in a degenerate vertex picks by index, not size) blows the tableau up.
+  """
+  return jnp.maximum(tol, 100.0 * tol * jnp.max(jnp.where(cand, jnp.abs(v), 0.0)))
+
+
 def _min_ratio(ratio, cand, magnitude, order, bland, tol):
   """The ratio test: the smallest ``ratio`` among ``cand``, and its index.
 
@@ -208,9 +218,10 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
   rows = jnp.arange(N_ROWS)
   not_t = ~(lp.has_t & (rows == lp.t_row))
   art_basic = layout.is_art_index(lp.basis)
+  ptol = pivot_tol(col, not_t, tol)
   # A zero-valued artificial blocks in either direction: it must stay at 0.
-  art_zero_block = art_basic & (x <= tol) & (jnp.abs(col) > tol)
-  pos = col > tol
+  art_zero_block = art_basic & (x <= tol) & (jnp.abs(col) > ptol)
+  pos = col > ptol
   cand = not_t & (pos | art_zero_block)
   ratio = jnp.where(art_zero_block, 0.0, x / jnp.where(pos, col, 1.0))
   r, rmin = _min_ratio(ratio, cand, jnp.abs(col), lp.basis, bland, tol)
@@ -257,7 +268,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   any_out = jnp.any(violated)
   row = T[r] * s[r]
   d = jnp.maximum(T[ROW_D2], 0.0)
-  elig = layout.is_lam() & (row < -tol)
+  elig = layout.is_lam() & (row < -pivot_tol(row, layout.is_lam(), tol))
   ratio = d / jnp.where(elig, -row, 1.0)
   j, rmin = _min_ratio(ratio, elig, jnp.abs(row), jnp.arange(layout.n_cols), bland, tol)
   any_in = jnp.any(elig)
@@ -307,3 +318,56 @@ def piece_end(lp: LP, layout: Layout, theta, tol, max_theta):
   row = jnp.argmin(hit).astype(jnp.int32)
   end = jnp.min(hit)
   return jnp.minimum(end, max_theta), jnp.where(jnp.isfinite(end), row, -1)
+
+
+# Outcomes of solve().
+OPTIMAL, INFEASIBLE, UNBOUNDED, MAX_STEPS = range(4)
+
+
+class Solution(NamedTuple):
+  """What :func:`solve` returns for one LP.
+
+  Attributes:
+    lp: the final simplex state (optimal basis when ``status == OPTIMAL``).
+    status: int32, ``OPTIMAL``, ``INFEASIBLE``, ``UNBOUNDED`` (``sigma t`` can
+      decrease without bound) or ``MAX_STEPS``.
+    n_pivots: int32 pivots spent.
+  """
+
+  lp: LP
+  status: jax.Array
+  n_pivots: jax.Array
+
+
+def solve(lp: LP, layout: Layout, tol, max_steps: int, bland_after: int) -> Solution:
+  """Two-phase primal simplex on one LP at ``theta = 0``, capped at ``max_steps`` pivots.
+
+  The non-parametric use of the tableau (the baselines' LPs): ``lp`` comes from
+  :func:`init` with ``b1 = 0``. A loop of one pricing per step, as in the
+  engine's walk: phase 1 ends as soon as the artificials are out, so one
+  primal pricing serves both phases. Vmap it for a batch.
+  """
+  running = -1
+
+  def body(c):
+    lp, _, n, degen = c
+    bland = degen >= bland_after
+    p1 = phase1_infeasibility(lp, layout, 0.0) > 10 * tol
+    pc = primal_choice(lp, layout, p1, 0.0, bland, tol)
+    status = jnp.where(p1 & (pc.done | pc.fail), INFEASIBLE,
+                       jnp.where(pc.fail, UNBOUNDED, jnp.where(pc.done, OPTIMAL, running)))
+    lp = apply(lp, pc.r, pc.j, pc.found)
+    degen = jnp.where(pc.found, jnp.where(pc.degenerate, degen + 1, 0), degen)
+    return lp, status.astype(jnp.int32), n + pc.found.astype(jnp.int32), degen
+
+  i0 = jnp.zeros((), jnp.int32)
+  lp, status, n, _ = jax.lax.while_loop(lambda c: (c[1] == running) & (c[2] < max_steps), body, (lp, i0 + running, i0, i0))
+  status = jnp.where(status == running, MAX_STEPS, status).astype(jnp.int32)
+  return Solution(lp=lp, status=status, n_pivots=n)
+
+
+def primal_values(lp: LP, layout: Layout, theta=0.0) -> jax.Array:
+  """The value of every ``lam`` column at ``theta`` (0 where nonbasic), ``(N,)``."""
+  x = rhs(lp.T, layout, theta)
+  cols = jnp.arange(layout.n_lam)
+  return jnp.sum(jnp.where(lp.basis[:, None] == cols[None, :], x[:, None], 0.0), axis=0)

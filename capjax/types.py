@@ -223,3 +223,44 @@ class Config:
     if self.feasibility_tol is not None:
       return self.feasibility_tol
     return 1e-9 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+
+
+class PolygonStatus(enum.IntEnum):
+  """How a :class:`Polygon` was obtained (``Polygon.status``)."""
+
+  #: Complete: a convex hull, or a support polygon whose inner and outer
+  #: approximations are within the requested tolerance (``Polygon.gap``).
+  OK = 0
+  #: The vertex capacity ran out first; ``gap`` says how far from converged.
+  CAPACITY = 1
+  #: The region is empty (no static equilibrium anywhere), or there is no
+  #: active contact: no vertex.
+  EMPTY = 2
+  #: The region is unbounded in some direction within the search radius; the
+  #: vertices span only the directions where it is bounded (an inner
+  #: approximation).
+  UNBOUNDED = 3
+  #: An LP hit its pivot cap (``Config.max_iterations``); vertices so far kept.
+  LP_FAILED = 4
+
+
+@_pytree
+class Polygon:
+  """A convex polygon in the ground plane, with a fixed vertex capacity ``V``.
+
+  Attributes:
+    vertices: ``(..., V, 2)`` world ``(x, y)`` [m], counter-clockwise; only the
+      first ``count`` are meaningful (the rest repeat the last one).
+    mask: ``(..., V)`` bool, ``True`` for the first ``count`` slots.
+    count: ``(...)`` int32 number of vertices (1: a point, 2: a segment).
+    gap: ``(...)`` [m] bound on the distance from any point of the true region
+      to this polygon (0 for a convex hull): the largest distance between an
+      edge and the outer approximation built from the supporting lines.
+    status: ``(...)`` int32, a :class:`PolygonStatus` value.
+  """
+
+  vertices: jax.Array
+  mask: jax.Array
+  count: jax.Array
+  gap: jax.Array
+  status: jax.Array

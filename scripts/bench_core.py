@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Throughput of ``capjax.capturability`` vs batch size, contacts and dtype.
+"""Throughput of ``capjax.capturability`` and the baselines vs batch size, contacts and dtype.
 
 For every contact setting (``2c`` = 2 coplanar contacts, ``2``, ``3``, ``4``
 contacts, 4 corner points each) one pool of random states is generated in
@@ -81,7 +81,8 @@ def time_warm(fn, min_time: float, max_time: float) -> list:
       return times
 
 
-def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, result_path: str) -> None:
+def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, result_path: str,
+               baselines: bool = True) -> None:
   import jax
 
   jax.config.update("jax_enable_x64", dtype_name == "float64")
@@ -100,23 +101,37 @@ def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, r
       x = {k: (v.astype(dtype) if v.dtype.kind == "f" else v) for k, v in batch_of(pool, size).items()}
       x = jax.device_put(x)
       contacts = capjax.Contacts(points=x["points"], normals=x["normals"], mu=x["mu"], mask=x["mask"])
-      call = lambda: jax.block_until_ready(capjax.capturability(x["com"], x["com_vel"], contacts, x["mass"]))
-      # Settings of equal shapes (2c and 2) would share a compilation: clear
-      # the caches so that every first call includes its own.
-      jax.clear_caches()
-      t0 = time.perf_counter()
-      res = call()
-      first = time.perf_counter() - t0
-      assert res.margin.dtype == dtype, (res.margin.dtype, dtype)  # capjax follows the input dtype
-      warm = time_warm(call, min_time, max_time=10 * min_time)
-      med = statistics.median(warm)
-      piv = np.asarray(res.n_pivots)
-      rows.append(dict(setting=setting, dtype=dtype_name, size=size, distinct=min(size, len(pool["com"])),
-                       first_s=first, warm_s=med, reps=len(warm), rate=size / med,
-                       pivots_mean=float(piv.mean()), pivots_max=int(piv.max()),
-                       max_iter=int(np.sum(np.asarray(res.status) == int(capjax.Status.MAX_ITERATIONS)))))
-      log(f"[{dtype_name}] {setting:>2} contacts, batch {size:>6}: first call {first:6.2f} s, "
-          f"warm {med * 1e3:9.2f} ms x{len(warm)}, {size / med:10.0f} states/s")
+      # The engine, and beside it the paper's baselines on the same states.
+      fns = {
+          "capturability": lambda: capjax.capturability(x["com"], x["com_vel"], contacts, x["mass"]),
+          "cp_convex_hull": lambda: capjax.capture_point_margin(x["com"], x["com_vel"], contacts, "convex_hull"),
+          "cp_support_polygon": lambda: capjax.capture_point_margin(x["com"], x["com_vel"], contacts,
+                                                                    "support_polygon"),
+          "robustness": lambda: capjax.static_equilibrium_robustness(x["com"], contacts, x["mass"]),
+      }
+      for fn_name, fn in fns.items():
+        if fn_name != "capturability" and not baselines:
+          continue
+        call = jax.jit(fn) if fn_name != "capturability" else fn
+        call_ready = lambda: jax.block_until_ready(call())
+        # Settings of equal shapes (2c and 2) would share a compilation: clear
+        # the caches so that every first call includes its own.
+        jax.clear_caches()
+        t0 = time.perf_counter()
+        res = call_ready()
+        first = time.perf_counter() - t0
+        warm = time_warm(call_ready, min_time, max_time=10 * min_time)
+        med = statistics.median(warm)
+        row = dict(fn=fn_name, setting=setting, dtype=dtype_name, size=size, distinct=min(size, len(pool["com"])),
+                   first_s=first, warm_s=med, reps=len(warm), rate=size / med)
+        if fn_name == "capturability":
+          assert res.margin.dtype == dtype, (res.margin.dtype, dtype)  # capjax follows the input dtype
+          piv = np.asarray(res.n_pivots)
+          row.update(pivots_mean=float(piv.mean()), pivots_max=int(piv.max()),
+                     max_iter=int(np.sum(np.asarray(res.status) == int(capjax.Status.MAX_ITERATIONS))))
+        rows.append(row)
+        log(f"[{dtype_name}] {fn_name:>18} {setting:>2} contacts, batch {size:>6}: first call {first:6.2f} s, "
+            f"warm {med * 1e3:9.2f} ms x{len(warm)}, {size / med:10.0f} states/s")
   info = dict(backend=jax.default_backend(), devices=[str(d) for d in jax.devices()], jax=jax.__version__,
               jaxlib=_jaxlib_version(), config=repr(capjax.Config()), sources=sources)
   Path(result_path).write_text(json.dumps(dict(rows=rows, info=info)))
@@ -166,6 +181,31 @@ def make_pools(settings: list, n: int, seed: int) -> tuple:
     pools[name] = {k: np.asarray(v) for k, v in arrays.items()}
     log(f"pool {name:>2}: {n} states generated in {gen_s[name]:.1f} s")
   return pools, gen_s
+
+
+def time_reference_baselines(pool: dict, n: int) -> dict:
+  """Mean wall time per state [s] of the SciPy reference of each baseline (first ``n`` states)."""
+  from capjax import reference as R
+
+  out = {}
+  m = pool["mask"]
+  jobs = {
+      "cp_convex_hull": lambda i: R.reference_convex_hull_margin(
+          R.reference_capture_point(pool["com"][i], pool["com_vel"][i], pool["points"][i], m[i], height=1.0),
+          pool["points"][i][m[i], :2]),
+      "robustness": lambda i: R.reference_robustness(pool["com"][i], pool["points"][i][m[i]], pool["normals"][i][m[i]],
+                                                     pool["mu"][i][m[i]], pool["mass"][i]),
+      # 720 support LPs per polygon: a few states only.
+      "cp_support_polygon": lambda i: R.reference_support_polygon(pool["points"][i][m[i]], pool["normals"][i][m[i]],
+                                                                  pool["mu"][i][m[i]]),
+  }
+  for name, job in jobs.items():
+    k = min(n, len(pool["com"])) if name != "cp_support_polygon" else min(3, len(pool["com"]))
+    t0 = time.perf_counter()
+    for i in range(k):
+      job(i)
+    out[name] = dict(states=k, per_state_s=(time.perf_counter() - t0) / k)
+  return out
 
 
 def time_reference(pool: dict, n: int):
@@ -259,7 +299,8 @@ def report(args, rows: list, infos: dict, refs: dict, gen_s: dict, pool_n: int, 
       "| speed-up vs ref | n_pivots mean / max | MAX_ITER |",
       "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
   ]
-  for r in rows:
+  core = [r for r in rows if r["fn"] == "capturability"]
+  for r in core:
     ref = refs.get(r["setting"])
     speedup = f"{r['rate'] * ref['per_state_s']:,.1f}x" if ref else "n/a"
     out.append(f"| {r['setting']} | {r['dtype']} | {r['size']} | {r['distinct']} | {r['first_s']:.2f} "
@@ -276,9 +317,26 @@ def report(args, rows: list, infos: dict, refs: dict, gen_s: dict, pool_n: int, 
                  f"| {ref['lps_mean']:.1f} | {ref['pieces_mean']:.1f} |")
     else:
       out.append(f"| {setting} | n/a | n/a | n/a | n/a | n/a |")
+  others = [r for r in rows if r["fn"] != "capturability"]
+  if others:
+    rate_of = {(r["setting"], r["dtype"], r["size"]): r["rate"] for r in core}
+    out += ["", "Baselines (`capjax.baselines`, jitted, on the same states): the capture point's margin to the "
+            "convex hull and to the support polygon (one polygon per state: every random state has its own "
+            "stance), and the static-equilibrium robustness LP. `vs engine` = capjax.capturability's time / the "
+            "baseline's time at the same batch (> 1: the baseline is cheaper). `ref ms/state` = the SciPy "
+            "reference (`capjax.reference`, one state per call; the support polygon by 720 support LPs).", "",
+            "| baseline | contacts | dtype | batch | first call [s] | warm [ms] | states/s | vs engine | ref ms/state |",
+            "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in others:
+      ref = refs.get(r["setting"], {}).get("baselines", {}).get(r["fn"])
+      eng = rate_of.get((r["setting"], r["dtype"], r["size"]))
+      ref_txt = f"{ref['per_state_s'] * 1e3:.2f}" if ref else "n/a"
+      eng_txt = f"{r['rate'] / eng:.2f}" if eng else "n/a"
+      out.append(f"| {r['fn']} | {r['setting']} | {r['dtype']} | {r['size']} | {r['first_s']:.2f} "
+                 f"| {r['warm_s'] * 1e3:.3f} | {_fmt_rate(r['rate'])} | {eng_txt} | {ref_txt} |")
   out += ["", "Goal: 1e5 states/s in float64 at batch 1e5 with 2 contacts."]
   for setting in (s for s in ("2", "2c") if s in gen_s):
-    f64 = [r for r in rows if r["setting"] == setting and r["dtype"] == "float64"]
+    f64 = [r for r in core if r["setting"] == setting and r["dtype"] == "float64"]
     hit = [r for r in f64 if r["size"] == 100_000]
     if hit:
       rate = hit[0]["rate"]
@@ -308,6 +366,8 @@ def parse_args(argv=None):
   p.add_argument("--min-time", type=float, help=f"seconds of warm runs per measurement (default: "
                  f"{FULL['min_time']}; --quick: {QUICK['min_time']})")
   p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--no-baselines", dest="baselines", action="store_false",
+                 help="time the engine only (not the capture-point baselines and the robustness LP)")
   p.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks.md")
   p.add_argument("--worker", metavar="DTYPE", help=argparse.SUPPRESS)  # internal: one dtype's subprocess
   p.add_argument("--pools-file", help=argparse.SUPPRESS)
@@ -325,7 +385,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
   args = parse_args(argv)
   if args.worker:
-    run_worker(args.worker, args.pools_file, args.sizes, args.min_time, args.result_file)
+    run_worker(args.worker, args.pools_file, args.sizes, args.min_time, args.result_file, args.baselines)
     return 0
   command = shlex.join(["python", "scripts/bench_core.py", *(sys.argv[1:] if argv is None else argv)])
   t_start = time.perf_counter()
@@ -344,6 +404,8 @@ def main(argv=None) -> int:
         break
       refs[name] = ref
       log(f"reference {name:>2}: {ref['per_state_s'] * 1e3:.2f} ms/state over {ref['states']} states")
+      if args.baselines:
+        ref["baselines"] = time_reference_baselines(pool, args.ref_states)
   rows, infos = [], {}
   with tempfile.TemporaryDirectory() as tmp:
     pools_file = os.path.join(tmp, "pools.npz")
@@ -352,6 +414,8 @@ def main(argv=None) -> int:
       result_file = os.path.join(tmp, f"{dtype}.json")
       cmd = [sys.executable, __file__, "--worker", dtype, "--pools-file", pools_file, "--result-file", result_file,
              "--sizes", *map(str, args.sizes), "--min-time", str(args.min_time)]
+      if not args.baselines:
+        cmd.append("--no-baselines")
       subprocess.run(cmd, check=True)
       result = json.loads(Path(result_file).read_text())
       rows += result["rows"]

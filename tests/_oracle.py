@@ -30,3 +30,36 @@ def run_reference(com, com_vel, points, normals, mu, mask=None, processes=None):
     out = [_one(j) for j in jobs]
   keys = ("status", "capturable", "margin", "alpha_end", "dalpha_end", "stop_time")
   return {k: np.array([o[i] for o in out]) for i, k in enumerate(keys)}
+
+
+def _robustness(args):
+  from capjax.reference import reference_robustness
+
+  com, pts, nrm, mu, mask, mass = args
+  return reference_robustness(com, pts[mask], nrm[mask], mu[mask], mass)
+
+
+def _support(args):
+  from capjax.reference import reference_support_polygon
+
+  pts, nrm, mu, mask, n_dir = args
+  return reference_support_polygon(pts[mask], nrm[mask], mu[mask], n_directions=n_dir)
+
+
+def pool_map(fn, jobs, processes=None):
+  """``[fn(j) for j in jobs]`` on all cores (spawned workers) when worth it."""
+  processes = processes or min(os.cpu_count() or 1, 4)
+  if processes > 1 and len(jobs) > 50:
+    with mp.get_context("spawn").Pool(processes) as pool:
+      return pool.map(fn, jobs, chunksize=max(1, len(jobs) // (8 * processes)))
+  return [fn(j) for j in jobs]
+
+
+def run_robustness(com, points, normals, mu, mask, mass):
+  """Reference robustness LP of each state (NumPy arrays with a leading batch)."""
+  return np.array(pool_map(_robustness, list(zip(com, points, normals, mu, mask, mass))))
+
+
+def run_support_polygons(points, normals, mu, mask, n_directions=720):
+  """Reference support polygons (a list of ``(V, 2)`` arrays)."""
+  return pool_map(_support, [(p, n, m, k, n_directions) for p, n, m, k in zip(points, normals, mu, mask)])

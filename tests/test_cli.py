@@ -70,6 +70,17 @@ def test_label_matches_direct_call(tmp_path, capsys, dtype):
       np.testing.assert_allclose(d[name], ref, rtol=100 * np.finfo(ref.dtype).eps, atol=1e-12, err_msg=name)
     else:
       np.testing.assert_array_equal(d[name], ref, err_msg=name)
+  with jax.enable_x64(dtype == "float64"):
+    for region in capjax.baselines.REGIONS:
+      key = f"cp_margin_{region}"
+      assert d[key].dtype == np.dtype(dtype) and np.all(np.isfinite(d[key])), key
+      ref = np.asarray(capjax.capture_point_margin(d["com"], d["com_vel"], contacts, region))
+      np.testing.assert_allclose(d[key], ref, rtol=0, atol=1e-9 if dtype == "float64" else 1e-4, err_msg=key)
+
+
+def test_label_without_baselines(tmp_path):
+  assert cli.main(["label", "--n", "4", "--out", str(tmp_path), "--no-baselines"]) == 0
+  assert not any(k.startswith("cp_margin") for k in np.load(tmp_path / "labels.npz"))
 
 
 @pytest.mark.parametrize("argv", [

@@ -70,3 +70,28 @@ def test_duplicates_and_normal_scale_do_not_change_the_answer():
 def test_force_closure_is_unbounded_and_capturable():
   res = capjax.capturability(jnp.array([0.0, 0, 1.0]), jnp.array([0.5, 0.3, 0.2]), capjax.make_contacts(hp, hn, 0.8))
   assert int(res.status) == Status.UNBOUNDED_DECELERATION and bool(res.capturable)
+
+
+def test_tiny_pivot_in_a_degenerate_vertex_is_refused():
+  """Regression: MJX's rest state of the built-in humanoid with a hand on a wall.
+
+  Eight sole corners in four collinear rows make phase 1 degenerate; Bland's
+  rule once picked a pivot of 1.4e-9 (its neighbours ~1), the tableau blew up
+  and static equilibrium at zero velocity came out False. Adding the hand can
+  only enlarge the cone of the feet, which hold the CoM on their own.
+  """
+  P = np.array([[0.14999999967227287, -0.6200500002441686, 1.0000000001926121],
+                [0.0999999995653385, -0.16500000004240645, -4.999979395220282e-05],
+                [-0.10000000063271726, 0.1649999998145248, -4.999978671753162e-05],
+                [0.0999999993672827, 0.16500000004808651, -4.999978065739312e-05],
+                [0.09999999941159422, -0.025000000042406476, -4.999976925443815e-05],
+                [-0.10000000043466145, -0.16500000026204115, -4.9999765528682336e-05],
+                [-0.10000000046922405, 0.024999999814524804, -4.999976387231979e-05],
+                [0.0999999995307759, 0.025000000048086543, -4.9999757812181286e-05],
+                [-0.10000000058840573, -0.02500000026204116, -4.999974083091767e-05]])
+  N = np.array([[-0.0, 1.0, 2.220446049250313e-16]] + [[0.0, 0.0, 1.0]] * 8)
+  com = np.array([-3.885292475540532e-10, -1.5630955217441362e-10, 0.8104693294722203])
+  for pts, nrm in ((P, N), (P[1:], N[1:])):
+    r = capjax.capturability(com, np.zeros(3), capjax.make_contacts(pts, nrm, 0.5))
+    assert int(r.status) == Status.ZERO_VELOCITY and bool(r.capturable)
+  assert reference_capturability(com, np.zeros(3), P, N, 0.5 * np.ones(9)).capturable

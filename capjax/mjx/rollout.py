@@ -1,0 +1,262 @@
+"""Push-recovery rollouts in MJX, labelled by the capturability engine (paper Sec. V-B).
+
+From a scene's standing keyframe a random push changes the generalized velocity
+inside the null space of the contact points' Jacobian (the contact points stay
+still, as in the paper); a swappable controller then tries to hold the initial
+posture. :func:`make_rollout` simulates a batch of pushes (``vmap`` over
+environments, ``lax.scan`` over time) and records what the labels need;
+:func:`label_rollout` judges every ``(env, t)`` state with
+:func:`capjax.capturability`, finds the simulated outcome (fell: a contact point
+slid more than ``slide_limit``, or the base dropped below ``min_base_height``) and
+how long before the fall each predictor warned: the engine's margin (went and
+stayed <= 0) and a CoM-height heuristic (the CoM dropped ``height_drop`` below
+its start and stayed there).
+
+The default controller is a joint PD to the initial posture plus MuJoCo's bias
+forces (``qfrc_bias``) on the actuated joints, clipped to the torque limits: a
+much weaker balance controller than the paper's inverse-dynamics QP (App. D), so
+falls come sooner than with HRP-2's.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+import capjax
+from capjax.mjx import bridge
+from capjax.types import CentroidalState, Config
+
+#: ``controller(mjx_model, mjx_data, target_qpos) -> ctrl (nu,)``.
+Controller = Callable[[mjx.Model, mjx.Data, jax.Array], jax.Array]
+
+
+def actuated_joints(model) -> Tuple[np.ndarray, np.ndarray]:
+  """``(qpos_adr, dof_adr)``, each ``(nu,)``: where each actuator's joint sits in qpos / qvel."""
+  jnt = np.asarray(model.actuator_trnid)[:, 0]
+  return np.asarray(model.jnt_qposadr)[jnt], np.asarray(model.jnt_dofadr)[jnt]
+
+
+def pd_controller(kp_per_torque: float = 5.0, kd_per_kp: float = 0.05) -> Controller:
+  """Joint PD to ``target_qpos`` plus bias compensation, clipped to ``ctrlrange``.
+
+  ``tau = qfrc_bias + kp (q* - q) - kd dq`` per actuated joint, with ``kp =
+  kp_per_torque * tau_max`` [Nm/rad] (stiffer where the motor is stronger) and ``kd
+  = kd_per_kp * kp`` [Nm s/rad]. ``qfrc_bias`` holds gravity and Coriolis terms of
+  the links beyond each joint as if the base were fixed; the PD error carries the
+  rest (e.g. the upper body's weight on the knees).
+  """
+
+  def controller(m: mjx.Model, d: mjx.Data, target_qpos: jax.Array) -> jax.Array:
+    qadr, vadr = actuated_joints(m)
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    kp = kp_per_torque * jnp.maximum(jnp.abs(lo), jnp.abs(hi))
+    tau = d.qfrc_bias[..., vadr] + kp * (target_qpos[..., qadr] - d.qpos[..., qadr]) - kd_per_kp * kp * d.qvel[..., vadr]
+    return jnp.clip(tau, lo, hi)
+
+  return controller
+
+
+class PushBasis(NamedTuple):
+  """Host-side data of a scene's keyframe for sampling pushes (all numpy).
+
+  Attributes:
+    null: ``(nv, r)`` orthonormal basis of the null space of the contact-point Jacobian.
+    com_jac: ``(3, nv)`` CoM Jacobian.
+    contact_body: ``(P,)`` int robot body of each initial contact point.
+    contact_local: ``(P, 3)`` the point in that body's frame [m].
+    contact_world: ``(P, 3)`` the point in the world [m].
+  """
+
+  null: np.ndarray
+  com_jac: np.ndarray
+  contact_body: np.ndarray
+  contact_local: np.ndarray
+  contact_world: np.ndarray
+
+
+def push_basis(model: mujoco.MjModel, qpos: Optional[np.ndarray] = None) -> PushBasis:
+  """The null space of the contact points' Jacobian at ``qpos`` (default keyframe 0)."""
+  d = mujoco.MjData(model)
+  d.qpos[:] = model.key_qpos[0] if qpos is None else qpos
+  mujoco.mj_forward(model, d)
+  robot = bridge.robot_geoms(model)
+  rows, bodies, local, world = [], [], [], []
+  for i in range(d.ncon):
+    c = d.contact[i]
+    g = c.geom1 if robot[c.geom1] else c.geom2
+    if robot[c.geom1] == robot[c.geom2]:
+      continue
+    b = int(model.geom_bodyid[g])
+    jp = np.zeros((3, model.nv))
+    mujoco.mj_jac(model, d, jp, None, c.pos, b)
+    rows.append(jp)
+    bodies.append(b)
+    local.append(d.xmat[b].reshape(3, 3).T @ (c.pos - d.xpos[b]))
+    world.append(c.pos.copy())
+  J = np.concatenate(rows) if rows else np.zeros((0, model.nv))
+  _, s, vt = np.linalg.svd(J, full_matrices=True)
+  rank = int(np.sum(s > 1e-9 * max(s.max(initial=0.0), 1.0)))
+  jc = np.zeros((3, model.nv))
+  mujoco.mj_jacSubtreeCom(model, d, jc, bridge.root_body(model))
+  return PushBasis(null=vt[rank:].T, com_jac=jc, contact_body=np.array(bodies, int),
+                   contact_local=np.array(local).reshape(-1, 3), contact_world=np.array(world).reshape(-1, 3))
+
+
+def sample_pushes(key: jax.Array, basis: PushBasis, n: int, max_com_speed: float = 1.0,
+                  joint_velocity_limits: Optional[np.ndarray] = None,
+                  actuated_dofs: Optional[np.ndarray] = None) -> jax.Array:
+  """``(n, nv)`` random generalized velocities that keep the contact points still.
+
+  Each is a Gaussian combination of the null-space basis, scaled to a CoM speed
+  drawn uniformly in ``[0, max_com_speed]`` [m/s], then shrunk (if needed) so that
+  no actuated joint exceeds its velocity limit [rad/s].
+  """
+  k1, k2 = jax.random.split(key)
+  null = jnp.asarray(basis.null)
+  v = jax.random.normal(k1, (n, null.shape[1]), null.dtype) @ null.T
+  speed = jax.random.uniform(k2, (n, 1), null.dtype, 0.0, max_com_speed)
+  com_speed = jnp.linalg.norm(v @ jnp.asarray(basis.com_jac).T, axis=-1, keepdims=True)
+  v = v * speed / jnp.maximum(com_speed, 1e-12)
+  if joint_velocity_limits is not None and actuated_dofs is not None:
+    lim = jnp.asarray(joint_velocity_limits, v.dtype)
+    ratio = jnp.max(jnp.abs(v[:, actuated_dofs]) / lim, axis=-1, keepdims=True)
+    v = v / jnp.maximum(ratio, 1.0)
+  return v
+
+
+class Trajectory(NamedTuple):
+  """What :func:`make_rollout` records, leading dims ``(n, T)`` (env, step after the push).
+
+  Attributes:
+    time: ``(T,)`` simulated time of each record [s] (record 0: the pushed start).
+    state: the :class:`capjax.CentroidalState` of each record.
+    n_dropped: ``(n, T)`` int32 active contacts beyond the capacity.
+    base_height: ``(n, T)`` height of the root body [m].
+    slide: ``(n, T)`` largest displacement of the initial contact points [m].
+  """
+
+  time: jax.Array
+  state: CentroidalState
+  n_dropped: jax.Array
+  base_height: jax.Array
+  slide: jax.Array
+
+
+def make_rollout(model: mujoco.MjModel, n_steps: int, *, controller: Optional[Controller] = None,
+                 max_contacts: int = 12, record_every: int = 1, margin: float = bridge.DEFAULT_MARGIN,
+                 qpos0: Optional[np.ndarray] = None) -> Callable[[jax.Array], Trajectory]:
+  """A jitted ``run(qvel0 (n, nv)) -> Trajectory`` for one scene (compile once, call often).
+
+  Starts every environment at ``qpos0`` (default keyframe 0) with velocity
+  ``qvel0[i]``, applies ``controller`` (default :func:`pd_controller`) towards
+  ``qpos0`` every step for ``n_steps`` steps of ``model.opt.timestep``, and records
+  every ``record_every`` steps: record ``k`` is the state at time ``k * record_every
+  * timestep`` (record 0: the pushed start).
+  """
+  controller = pd_controller() if controller is None else controller
+  q0 = np.asarray(model.key_qpos[0] if qpos0 is None else qpos0)
+  basis = push_basis(model, q0)
+  mx = mjx.put_model(model)
+  template = mjx.make_data(mx)
+  root = bridge.root_body(model)
+  body, local = jnp.asarray(basis.contact_body), jnp.asarray(basis.contact_local)
+  world0 = jnp.asarray(basis.contact_world)
+  target = jnp.asarray(q0)
+
+  def record(d):
+    state, dropped = bridge.centroidal_state(mx, d, max_contacts=max_contacts, margin=margin, return_dropped=True)
+    pts = d.xpos[body] + jnp.einsum("pij,pj->pi", d.xmat[body], local)
+    slide = jnp.max(jnp.linalg.norm(pts - world0, axis=-1), initial=0.0)
+    return state, dropped, d.xpos[root, 2], slide
+
+  def one(qvel0):
+    def substep(d, _):
+      # One-step-old qfrc_bias (from the previous step's forward pass) is what a real
+      # controller would have too; it also saves a second compiled forward pass.
+      d = mjx.step(mx, d.replace(ctrl=controller(mx, d, target)))
+      # mjx.step computes kinematics, velocities and contacts at the positions it starts
+      # from and only then integrates: everything but qpos / qvel describes the state at
+      # the start of the step, which is what is recorded.
+      return d, record(d)
+
+    d0 = template.replace(qpos=target, qvel=qvel0)
+    _, recs = jax.lax.scan(substep, d0, None, length=n_steps)
+    return jax.tree_util.tree_map(lambda x: x[::record_every], recs)
+
+  times = jnp.arange(0, n_steps, record_every) * float(model.opt.timestep)
+
+  @jax.jit
+  def run(qvel0: jax.Array) -> Trajectory:
+    state, dropped, height, slide = jax.vmap(one)(qvel0)
+    return Trajectory(time=times, state=state, n_dropped=dropped, base_height=height, slide=slide)
+
+  return run
+
+
+class Labels(NamedTuple):
+  """What :func:`label_rollout` returns.
+
+  Attributes:
+    result: the engine's :class:`capjax.Result` of every record, ``(n, T)``.
+    fell: ``(n,)`` bool, the simulated outcome.
+    fall_time: ``(n,)`` time of the fall [s] (``inf`` if none).
+    capturable_at_push: ``(n,)`` bool, the engine's verdict on the pushed start (record 0).
+    lead_time: ``(n,)`` how long before the fall the margin went and stayed <= 0 [s],
+      i.e. the state went and stayed not capturable (``nan`` without a fall; 0 if it
+      never warned).
+    height_lead_time: ``(n,)`` the same for the CoM-height heuristic [s].
+  """
+
+  result: capjax.Result
+  fell: jax.Array
+  fall_time: jax.Array
+  capturable_at_push: jax.Array
+  lead_time: jax.Array
+  height_lead_time: jax.Array
+
+
+def _lead(warn, fall_idx, times):
+  """Lead time of a predictor whose warning ``warn (n, T)`` must hold from its onset to the fall."""
+  t = warn.shape[-1]
+  idx = jnp.arange(t)
+  before = idx[None, :] <= fall_idx[:, None]
+  # onset: the first index after which the warning holds at every step up to the fall
+  bad_after = jnp.where(before & ~warn, idx[None, :], -1).max(axis=-1)
+  onset = bad_after + 1
+  lead = jnp.where(onset <= fall_idx, times[jnp.clip(fall_idx, 0, t - 1)] - times[jnp.clip(onset, 0, t - 1)], 0.0)
+  return lead
+
+
+def label_rollout(traj: Trajectory, *, slide_limit: float = 0.1, min_base_height: float = 0.5,
+                  height_drop: float = 0.1, config: Config = Config()) -> Labels:
+  """Labels a :class:`Trajectory` with the engine and the simulated outcome.
+
+  Args:
+    traj: from :func:`make_rollout`, leading dims ``(n, T)``.
+    slide_limit: a contact point moving farther than this [m] is a fall (the paper's 10 cm).
+    min_base_height: the base below this height [m] is a fall.
+    height_drop: the heuristic warns once the CoM is this much [m] below its start.
+    config: engine settings.
+  """
+  res = capjax.capturability(traj.state, config=config)
+  fallen = (traj.slide > slide_limit) | (traj.base_height < min_base_height)
+  fell = jnp.any(fallen, axis=-1)
+  t = fallen.shape[-1]
+  fall_idx = jnp.where(fell, jnp.argmax(fallen, axis=-1), t - 1)
+  fall_time = jnp.where(fell, traj.time[fall_idx], jnp.inf)
+  nan = jnp.full(fell.shape, jnp.nan, traj.time.dtype)
+  # "margin <= 0", except that a capturable state at rest (margin exactly 0, status
+  # ZERO_VELOCITY) is no warning.
+  warn_engine = ~res.capturable
+  com_z = traj.state.com[..., 2]
+  warn_height = com_z < com_z[:, :1] - height_drop
+  lead = jnp.where(fell, _lead(warn_engine, fall_idx, traj.time), nan)
+  height_lead = jnp.where(fell, _lead(warn_height, fall_idx, traj.time), nan)
+  return Labels(result=res, fell=fell, fall_time=fall_time, capturable_at_push=res.capturable[:, 0],
+                lead_time=lead, height_lead_time=height_lead)
