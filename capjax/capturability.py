@@ -290,7 +290,9 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   P = config.max_pieces
   g_norm = jnp.linalg.norm(gravity, axis=-1)
   g_hat = gravity / g_norm[:, None]
-  speed = jnp.linalg.norm(com_vel, axis=-1)
+  # The norm's derivative at 0 is 0/0: take it of a nonzero stand-in there.
+  v2 = jnp.sum(com_vel * com_vel, axis=-1)
+  speed = jnp.where(v2 > 0, jnp.sqrt(jnp.where(v2 > 0, v2, 1.0)), 0.0)
   zero_vel = speed <= config.zero_velocity_tol
   ex = jnp.array([1.0, 0.0, 0.0], dt)
   v = jnp.where(zero_vel[:, None], ex, com_vel / jnp.where(zero_vel, 1.0, speed)[:, None])
