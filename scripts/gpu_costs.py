@@ -23,6 +23,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import capjax  # noqa: E402
+from gpu_quick import tiled  # noqa: E402  (scripts/ is on sys.path when run as a script)
 
 
 def best_of(fn, n=5):
@@ -39,11 +40,7 @@ def baselines(sizes):
   pool = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(0), 2000, 2)
   for dtype in (jnp.float32, jnp.float64):
     for n in sizes:
-      rep = -(-n // 2000)
-      tile = lambda x: jnp.asarray(jnp.concatenate([x] * rep)[:n], x.dtype if x.dtype == bool else dtype)
-      c = pool.contacts
-      ct = capjax.Contacts(points=tile(c.points), normals=tile(c.normals), mu=tile(c.mu), mask=tile(c.mask))
-      com, vel, mass = tile(pool.com), tile(pool.com_vel), tile(pool.mass)
+      com, vel, ct, mass = tiled(pool, n, dtype)
       # Inputs are arguments, not closed-over constants (XLA would fold those at compile time).
       args = (com, vel, ct, mass)
       fns = {
