@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from capjax import cones, simplex
+from capjax._chunks import map_chunks
 from capjax.types import Config, Contacts, Polygon, PolygonStatus
 
 #: Regions :func:`capture_point_margin` measures against.
@@ -466,8 +467,9 @@ def _support_flat(contacts: Contacts, gravity, capacity, tol, radius, config) ->
   m = contacts.mask.astype(contacts.points.dtype)
   centre = jnp.sum(contacts.points * m[..., None], -2) / jnp.maximum(jnp.sum(m, -1), 1.0)[..., None]
   W = jax.lax.stop_gradient(cones.wrench_matrix(contacts, centre))
-  one = functools.partial(_support_one, capacity=capacity, gap_tol=tol, radius=radius, tol=lp_tol, config=config)
-  x, count, gap, status = jax.vmap(one, in_axes=(0, None))(W, g_hat)
+  one = functools.partial(_support_one, g_hat=g_hat, capacity=capacity, gap_tol=tol, radius=radius, tol=lp_tol,
+                          config=config)
+  x, count, gap, status = map_chunks(jax.vmap(one), (W,), config.chunk())
   none = ~jnp.any(contacts.mask, -1)
   count = jnp.where(none, 0, count)
   status = jnp.where(none, PolygonStatus.EMPTY, status)

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from capjax import cones, integrate, simplex
+from capjax._chunks import map_chunks
 from capjax.types import CentroidalState, Config, Contacts, Result, Status
 
 PRIMAL1, PRIMAL2, DUAL = range(3)
@@ -599,17 +600,7 @@ def _capturability_flat(com, com_vel, contacts, gravity, mass, config):
   gravity = jnp.where(jnp.isfinite(gravity), gravity, jnp.array([0.0, 0.0, -9.81], gravity.dtype))
   solve = functools.partial(_solve_batch, config=config)
   args = (com, com_vel, contacts, gravity, invalid)
-  n = com.shape[0]
-  chunk = config.chunk()
-  if n <= chunk:
-    return solve(*args)
-  # Chunks keep each while-loop's tableaux in cache and let a chunk stop at its
-  # own slowest state instead of the batch's.
-  pad = (-n) % chunk
-  padded = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]) if pad else x, args)
-  chunked = jax.tree_util.tree_map(lambda x: x.reshape((-1, chunk) + x.shape[1:]), padded)
-  out = jax.lax.map(lambda a: solve(*a), chunked)
-  return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)
+  return map_chunks(solve, args, config.chunk())
 
 
 def _concrete(x) -> bool:

@@ -101,19 +101,21 @@ def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, r
       x = {k: (v.astype(dtype) if v.dtype.kind == "f" else v) for k, v in batch_of(pool, size).items()}
       x = jax.device_put(x)
       contacts = capjax.Contacts(points=x["points"], normals=x["normals"], mu=x["mu"], mask=x["mask"])
-      # The engine, and beside it the paper's baselines on the same states.
+      # The engine, and beside it the paper's baselines on the same states
+      # (jitted with the states as arguments: closed-over arrays would be
+      # folded into the program as constants).
       fns = {
-          "capturability": lambda: capjax.capturability(x["com"], x["com_vel"], contacts, x["mass"]),
-          "cp_convex_hull": lambda: capjax.capture_point_margin(x["com"], x["com_vel"], contacts, "convex_hull"),
-          "cp_support_polygon": lambda: capjax.capture_point_margin(x["com"], x["com_vel"], contacts,
-                                                                    "support_polygon"),
-          "robustness": lambda: capjax.static_equilibrium_robustness(x["com"], contacts, x["mass"]),
+          "capturability": lambda x, c: capjax.capturability(x["com"], x["com_vel"], c, x["mass"]),
+          "cp_convex_hull": lambda x, c: capjax.capture_point_margin(x["com"], x["com_vel"], c, "convex_hull"),
+          "cp_support_polygon": lambda x, c: capjax.capture_point_margin(x["com"], x["com_vel"], c,
+                                                                         "support_polygon"),
+          "robustness": lambda x, c: capjax.static_equilibrium_robustness(x["com"], c, x["mass"]),
       }
       for fn_name, fn in fns.items():
         if fn_name != "capturability" and not baselines:
           continue
-        call = jax.jit(fn) if fn_name != "capturability" else fn
-        call_ready = lambda: jax.block_until_ready(call())
+        call = fn if fn_name == "capturability" else jax.jit(fn)
+        call_ready = lambda: jax.block_until_ready(call(x, contacts))
         # Settings of equal shapes (2c and 2) would share a compilation: clear
         # the caches so that every first call includes its own.
         jax.clear_caches()
