@@ -36,30 +36,9 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from _common import machine, timed  # noqa: E402  (scripts/ is on sys.path when run as a script)
 import capjax  # noqa: E402
 from capjax import studies  # noqa: E402
-
-
-def machine() -> str:
-  """One line naming the machine the numbers come from."""
-  model = platform.processor() or "unknown CPU"
-  try:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-      if line.startswith("model name"):
-        model = line.split(":", 1)[1].strip()
-        break
-  except OSError:
-    pass
-  dev = ", ".join(str(d) for d in jax.devices())
-  return (f"{platform.system()} {platform.machine()}, {model}, os.cpu_count() = {os.cpu_count()}, "
-          f"jax {jax.__version__} on {jax.default_backend()} ({dev}), python {platform.python_version()}")
-
-
-def timed(fn):
-  """``(result, seconds)`` of ``fn()`` with the result ready."""
-  t0 = time.perf_counter()
-  out = jax.block_until_ready(fn())
-  return out, time.perf_counter() - t0
 
 
 def main(argv=None) -> int:

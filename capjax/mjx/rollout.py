@@ -20,7 +20,7 @@ falls come sooner than with HRP-2's.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional, Tuple
+from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +29,7 @@ import numpy as np
 from mujoco import mjx
 
 import capjax
+from capjax import baselines as cp_baselines
 from capjax.mjx import bridge
 from capjax.types import CentroidalState, Config
 
@@ -110,17 +111,20 @@ def push_basis(model: mujoco.MjModel, qpos: Optional[np.ndarray] = None) -> Push
 
 def sample_pushes(key: jax.Array, basis: PushBasis, n: int, max_com_speed: float = 1.0,
                   joint_velocity_limits: Optional[np.ndarray] = None,
-                  actuated_dofs: Optional[np.ndarray] = None) -> jax.Array:
+                  actuated_dofs: Optional[np.ndarray] = None, min_com_speed: float = 0.0) -> jax.Array:
   """``(n, nv)`` random generalized velocities that keep the contact points still.
 
   Each is a Gaussian combination of the null-space basis, scaled to a CoM speed
-  drawn uniformly in ``[0, max_com_speed]`` [m/s], then shrunk (if needed) so that
-  no actuated joint exceeds its velocity limit [rad/s].
+  drawn uniformly in ``[min_com_speed, max_com_speed]`` [m/s], then shrunk (if
+  needed) so that no actuated joint exceeds its velocity limit [rad/s] (so a few
+  pushes end below ``min_com_speed``).
   """
+  if not 0.0 <= min_com_speed <= max_com_speed:
+    raise ValueError(f"need 0 <= min_com_speed <= max_com_speed, got {min_com_speed} and {max_com_speed}")
   k1, k2 = jax.random.split(key)
   null = jnp.asarray(basis.null)
   v = jax.random.normal(k1, (n, null.shape[1]), null.dtype) @ null.T
-  speed = jax.random.uniform(k2, (n, 1), null.dtype, 0.0, max_com_speed)
+  speed = jax.random.uniform(k2, (n, 1), null.dtype, min_com_speed, max_com_speed)
   com_speed = jnp.linalg.norm(v @ jnp.asarray(basis.com_jac).T, axis=-1, keepdims=True)
   v = v * speed / jnp.maximum(com_speed, 1e-12)
   if joint_velocity_limits is not None and actuated_dofs is not None:
@@ -139,6 +143,8 @@ class Trajectory(NamedTuple):
     n_dropped: ``(n, T)`` int32 active contacts beyond the capacity.
     base_height: ``(n, T)`` height of the root body [m].
     slide: ``(n, T)`` largest displacement of the initial contact points [m].
+    speed: ``(n, T)`` norm of the generalized velocity ``qvel`` (m/s and rad/s mixed,
+      as the paper's ``||v||``), or ``None`` (hand-made trajectories).
   """
 
   time: jax.Array
@@ -146,6 +152,7 @@ class Trajectory(NamedTuple):
   n_dropped: jax.Array
   base_height: jax.Array
   slide: jax.Array
+  speed: Optional[jax.Array] = None
 
 
 def make_rollout(model: mujoco.MjModel, n_steps: int, *, controller: Optional[Controller] = None,
@@ -157,8 +164,22 @@ def make_rollout(model: mujoco.MjModel, n_steps: int, *, controller: Optional[Co
   ``qvel0[i]``, applies ``controller`` (default :func:`pd_controller`) towards
   ``qpos0`` every step for ``n_steps`` steps of ``model.opt.timestep``, and records
   every ``record_every`` steps: record ``k`` is the state at time ``k * record_every
-  * timestep`` (record 0: the pushed start).
+  * timestep`` (record 0: the pushed start), for every ``k * record_every <
+  n_steps``, i.e. ``T = ceil(n_steps / record_every)`` records (the simulation runs
+  ``T * record_every`` steps). The records are the only output, so memory grows
+  with ``T``, not with ``n_steps``.
+
+  Args:
+    model: a scene (:func:`capjax.mjx.load_scene`); its keyframe 0 is the default start.
+    n_steps: simulated steps after the push.
+    controller: see :data:`Controller`.
+    max_contacts: contact capacity ``K`` of the recorded states (static).
+    record_every: record stride [steps].
+    margin: contacts with ``dist <= margin`` [m] are active.
+    qpos0: ``(nq,)`` start and posture target (default keyframe 0).
   """
+  if n_steps < 1 or record_every < 1:
+    raise ValueError(f"n_steps and record_every must be >= 1, got {n_steps} and {record_every}")
   controller = pd_controller() if controller is None else controller
   q0 = np.asarray(model.key_qpos[0] if qpos0 is None else qpos0)
   basis = push_basis(model, q0)
@@ -175,26 +196,43 @@ def make_rollout(model: mujoco.MjModel, n_steps: int, *, controller: Optional[Co
     slide = jnp.max(jnp.linalg.norm(pts - world0, axis=-1), initial=0.0)
     return state, dropped, d.xpos[root, 2], slide
 
+  def step(d):
+    # One-step-old qfrc_bias (from the previous step's forward pass) is what a real
+    # controller would have too; it also saves a second compiled forward pass.
+    return mjx.step(mx, d.replace(ctrl=controller(mx, d, target)))
+
+  n_records = -(-int(n_steps) // int(record_every))  # ceil: records at k * record_every < n_steps
+
   def one(qvel0):
-    def substep(d, _):
-      # One-step-old qfrc_bias (from the previous step's forward pass) is what a real
-      # controller would have too; it also saves a second compiled forward pass.
-      d = mjx.step(mx, d.replace(ctrl=controller(mx, d, target)))
+    d0 = template.replace(qpos=target, qvel=qvel0)
+    # the scan carries the block's record; it starts as zeros of the record's structure
+    shapes = jax.eval_shape(lambda d: (*record(d), jnp.linalg.norm(d.qvel)), d0)
+    empty = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+    def substep(carry, i):
+      d, rec = carry
+      speed = jnp.linalg.norm(d.qvel)
+      d = step(d)
       # mjx.step computes kinematics, velocities and contacts at the positions it starts
       # from and only then integrates: everything but qpos / qvel describes the state at
-      # the start of the step, which is what is recorded.
-      return d, record(d)
+      # the start of the step, which is what is recorded (with the speed from before it).
+      # Only the block's first step is kept; extracting the state costs little next to
+      # the step, and this way a single copy of mjx.step is compiled.
+      rec = jax.tree_util.tree_map(lambda new, old: jnp.where(i == 0, new, old), (*record(d), speed), rec)
+      return (d, rec), None
 
-    d0 = template.replace(qpos=target, qvel=qvel0)
-    _, recs = jax.lax.scan(substep, d0, None, length=n_steps)
-    return jax.tree_util.tree_map(lambda x: x[::record_every], recs)
+    def block(d, _):
+      (d, rec), _ = jax.lax.scan(substep, (d, empty), jnp.arange(record_every))
+      return d, rec
 
-  times = jnp.arange(0, n_steps, record_every) * float(model.opt.timestep)
+    _, recs = jax.lax.scan(block, d0, None, length=n_records)
+    return recs
 
   @jax.jit
   def run(qvel0: jax.Array) -> Trajectory:
-    state, dropped, height, slide = jax.vmap(one)(qvel0)
-    return Trajectory(time=times, state=state, n_dropped=dropped, base_height=height, slide=slide)
+    state, dropped, height, slide, speed = jax.vmap(one)(qvel0)
+    times = jnp.arange(n_records, dtype=qvel0.dtype) * (record_every * float(model.opt.timestep))
+    return Trajectory(time=times, state=state, n_dropped=dropped, base_height=height, slide=slide, speed=speed)
 
   return run
 
@@ -203,22 +241,49 @@ class Labels(NamedTuple):
   """What :func:`label_rollout` returns.
 
   Attributes:
-    result: the engine's :class:`capjax.Result` of every record, ``(n, T)``.
-    fell: ``(n,)`` bool, the simulated outcome.
-    fall_time: ``(n,)`` time of the fall [s] (``inf`` if none).
+    result: the engine's :class:`capjax.Result` of every record, ``(n, T)``;
+      ``result.margin`` is the capjax margin over time.
+    fell: ``(n,)`` bool, the simulated outcome (see :func:`label_rollout`).
+    fall_time: ``(n,)`` time of the fall [s] (``inf`` if none): the first record
+      meeting the fall criterion, so it is known to the record stride.
+    fall_cause: ``(n,)`` int8 bit set of what made the fall: :data:`FALL_SLIDE`
+      (a contact point slid), :data:`FALL_HEIGHT` (the base dropped),
+      :data:`FALL_DIVERGED` (non-finite simulation state); several bits when they
+      happened at the same record; 0 without a fall.
     capturable_at_push: ``(n,)`` bool, the engine's verdict on the pushed start (record 0).
+    settled: ``(n,)`` bool: no fall, and the generalized speed at the last record was
+      below ``settle_speed`` (the paper's stop criterion); ``False`` where the
+      trajectory has no ``speed``. A non-fall that has not settled may still fall
+      later than the simulated horizon.
     lead_time: ``(n,)`` how long before the fall the margin went and stayed <= 0 [s],
       i.e. the state went and stayed not capturable (``nan`` without a fall; 0 if it
       never warned).
     height_lead_time: ``(n,)`` the same for the CoM-height heuristic [s].
+    cp_margin: ``region -> (n, T)`` the capture-point margins [m] (region one of
+      :data:`capjax.baselines.REGIONS`), positive inside; ``nan`` at records not
+      computed (all but record 0 with ``baselines="push"``); empty with
+      ``baselines="none"``.
+    cp_lead_time: ``region -> (n,)`` lead time of ``cp_margin <= 0`` [s], like
+      ``lead_time`` (only with ``baselines="all"``).
   """
 
   result: capjax.Result
   fell: jax.Array
   fall_time: jax.Array
+  fall_cause: jax.Array
   capturable_at_push: jax.Array
+  settled: jax.Array
   lead_time: jax.Array
   height_lead_time: jax.Array
+  cp_margin: Dict[str, jax.Array]
+  cp_lead_time: Dict[str, jax.Array]
+
+
+#: Bits of :attr:`Labels.fall_cause`.
+FALL_SLIDE, FALL_HEIGHT, FALL_DIVERGED = 1, 2, 4
+
+#: The ``baselines`` choices of :func:`label_rollout`.
+BASELINE_MODES = ("all", "push", "none")
 
 
 def _lead(warn, fall_idx, times):
@@ -233,24 +298,78 @@ def _lead(warn, fall_idx, times):
   return lead
 
 
+def baseline_margins(state: CentroidalState, regions: Sequence[str] = cp_baselines.REGIONS,
+                     gravity=(0.0, 0.0, -9.81)) -> Dict[str, jax.Array]:
+  """``region -> (...)`` capture-point margins [m] of states with any leading dims.
+
+  :func:`capjax.capture_point_margin` (CoM height over the mean height of the
+  active contacts) for each region of :data:`capjax.baselines.REGIONS`; the
+  support polygon is computed afresh for every state (the contacts move and
+  break during a rollout).
+  """
+  return {r: cp_baselines.capture_point_margin(state.com, state.com_vel, state.contacts, r, gravity) for r in regions}
+
+
 def label_rollout(traj: Trajectory, *, slide_limit: float = 0.1, min_base_height: float = 0.5,
-                  height_drop: float = 0.1, config: Config = Config()) -> Labels:
-  """Labels a :class:`Trajectory` with the engine and the simulated outcome.
+                  height_drop: float = 0.1, settle_speed: float = 0.01, baselines: str = "push",
+                  config: Config = Config(), result: Optional[capjax.Result] = None,
+                  cp_margin: Optional[Dict[str, jax.Array]] = None) -> Labels:
+  """Labels a :class:`Trajectory` with the engine, the baselines and the simulated outcome.
+
+  **Fall criterion.** A rollout fell at the first record where a contact point of
+  the start has moved more than ``slide_limit`` from where it was (the paper's
+  10 cm), or the root body (pelvis) is below ``min_base_height``, or the
+  simulation state is not finite. The paper's other criterion, the controller's
+  QP becoming infeasible, has no counterpart in the PD controller (it always
+  returns a torque); the base height stands in for "the controller could not hold
+  the robot up". The robot is not stopped after a fall; records after it are
+  still labelled.
+
+  **Lead time** of a predictor: the time from the onset of its last warning
+  streak up to the fall record (the warning then holds at every record from the
+  onset to the fall), 0 if it was not warning at the fall. The engine warns where
+  the state is not capturable (margin <= 0, except a capturable state at rest);
+  the height heuristic where the CoM is more than ``height_drop`` below its
+  start; a capture-point margin where it is <= 0.
 
   Args:
     traj: from :func:`make_rollout`, leading dims ``(n, T)``.
-    slide_limit: a contact point moving farther than this [m] is a fall (the paper's 10 cm).
+    slide_limit: a contact point moving farther than this [m] is a fall.
     min_base_height: the base below this height [m] is a fall.
     height_drop: the heuristic warns once the CoM is this much [m] below its start.
+    settle_speed: :attr:`Labels.settled` threshold on ``||qvel||`` at the last record.
+    baselines: the capture-point margins: ``"all"`` records, the ``"push"`` record
+      only (cheap: the support polygon costs about as much as the engine per
+      state), or ``"none"``.
     config: engine settings.
+    result: the engine's result on ``traj.state`` if already computed (e.g. in
+      chunks); skips the engine call.
+    cp_margin: likewise, precomputed ``region -> (n, T)`` baseline margins
+      (``nan`` where not computed); skips the baseline calls.
+
+  Returns:
+    :class:`Labels`. Pure JAX: it runs under ``jax.jit`` (``baselines`` static).
   """
-  res = capjax.capturability(traj.state, config=config)
-  fallen = (traj.slide > slide_limit) | (traj.base_height < min_base_height)
+  if baselines not in BASELINE_MODES:
+    raise ValueError(f"baselines must be one of {BASELINE_MODES}, got {baselines!r}")
+  res = capjax.capturability(traj.state, config=config) if result is None else result
+  n, t = traj.slide.shape
+  diverged = ~(jnp.isfinite(traj.base_height) & jnp.isfinite(traj.slide)
+               & jnp.all(jnp.isfinite(traj.state.com) & jnp.isfinite(traj.state.com_vel), axis=-1))
+  slid = traj.slide > slide_limit
+  low = traj.base_height < min_base_height
+  fallen = slid | low | diverged
   fell = jnp.any(fallen, axis=-1)
-  t = fallen.shape[-1]
   fall_idx = jnp.where(fell, jnp.argmax(fallen, axis=-1), t - 1)
+  at_fall = lambda x: jnp.take_along_axis(x, fall_idx[:, None], axis=-1)[:, 0]
+  cause = (FALL_SLIDE * at_fall(slid) + FALL_HEIGHT * at_fall(low) + FALL_DIVERGED * at_fall(diverged))
+  cause = jnp.where(fell, cause, 0).astype(jnp.int8)
   fall_time = jnp.where(fell, traj.time[fall_idx], jnp.inf)
   nan = jnp.full(fell.shape, jnp.nan, traj.time.dtype)
+  if traj.speed is None:
+    settled = jnp.zeros(fell.shape, bool)
+  else:
+    settled = ~fell & (traj.speed[:, -1] < settle_speed)
   # "margin <= 0", except that a capturable state at rest (margin exactly 0, status
   # ZERO_VELOCITY) is no warning.
   warn_engine = ~res.capturable
@@ -258,5 +377,18 @@ def label_rollout(traj: Trajectory, *, slide_limit: float = 0.1, min_base_height
   warn_height = com_z < com_z[:, :1] - height_drop
   lead = jnp.where(fell, _lead(warn_engine, fall_idx, traj.time), nan)
   height_lead = jnp.where(fell, _lead(warn_height, fall_idx, traj.time), nan)
-  return Labels(result=res, fell=fell, fall_time=fall_time, capturable_at_push=res.capturable[:, 0],
-                lead_time=lead, height_lead_time=height_lead)
+
+  if cp_margin is None:
+    cp_margin = {}
+    if baselines == "all":
+      cp_margin = baseline_margins(traj.state)
+    elif baselines == "push":
+      first = jax.tree_util.tree_map(lambda x: x[:, :1], traj.state)
+      cp_margin = {r: jnp.full((n, t), jnp.nan, m.dtype).at[:, :1].set(m)
+                   for r, m in baseline_margins(first).items()}
+  cp_lead = {}
+  if baselines == "all":
+    cp_lead = {r: jnp.where(fell, _lead(m <= 0, fall_idx, traj.time), nan) for r, m in cp_margin.items()}
+  return Labels(result=res, fell=fell, fall_time=fall_time, fall_cause=cause, capturable_at_push=res.capturable[:, 0],
+                settled=settled, lead_time=lead, height_lead_time=height_lead, cp_margin=cp_margin,
+                cp_lead_time=cp_lead)
