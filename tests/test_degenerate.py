@@ -95,3 +95,27 @@ def test_tiny_pivot_in_a_degenerate_vertex_is_refused():
     r = capjax.capturability(com, np.zeros(3), capjax.make_contacts(pts, nrm, 0.5))
     assert int(r.status) == Status.ZERO_VELOCITY and bool(r.capturable)
   assert reference_capturability(com, np.zeros(3), P, N, 0.5 * np.ones(9)).capturable
+
+
+@pytest.mark.xfail(reason="known defect: a C3.3 verdict depends on the batch size (reversal sub-batch); "
+                   "see the session-2 closing note", strict=False)
+def test_verdict_does_not_depend_on_the_batch_size():
+  com = jnp.array([-0.26458621857277204, 0.4220241851062835, 0.05666066021711729])
+  vel = jnp.array([0.5661361460266018, -0.12689372027245593, -0.9200893688513985])
+  points = jnp.array([[0.19078057032790272, 0.09535902814677719, 0.13529544940769103],
+                      [0.3868372205034122, 0.06018742994762591, 0.11727466690316697],
+                      [0.40880959160855357, 0.19598680702828233, 0.09127958866663086],
+                      [0.2127529414330441, 0.2311584052274336, 0.10930037117115492],
+                      [-0.10004864800486152, 0.3241808442415198, 0.4334622300222422],
+                      [-0.27021017600574887, 0.42682020529685705, 0.41087426972133484],
+                      [-0.34303762587050274, 0.30740465321379784, 0.4168816374389745],
+                      [-0.17287609786961539, 0.20476529215846062, 0.43946959773988187]])
+  n1 = [0.12005355305397535, 0.16787673711825427, 0.9784705133695368]
+  n2 = [-0.07431290591428875, 0.09525880058779114, 0.9926748475332442]
+  contacts = capjax.make_contacts(points, jnp.array([n1] * 4 + [n2] * 4), 0.5)
+  statuses = set()
+  for size in (1, 64):
+    r = capjax.capturability(jnp.broadcast_to(com, (size, 3)), jnp.broadcast_to(vel, (size, 3)),
+                             jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (size,) + x.shape), contacts))
+    statuses |= set(np.asarray(r.status).tolist())
+  assert len(statuses) == 1, statuses
