@@ -1,4 +1,4 @@
-"""Helpers the study scripts share: the machine line and a blocking timer."""
+"""Helpers the scripts share: the CPU model, the machine line and a blocking timer."""
 
 from __future__ import annotations
 
@@ -10,16 +10,20 @@ from pathlib import Path
 import jax
 
 
-def machine() -> str:
-  """One line naming the machine the numbers come from."""
-  model = platform.processor() or "unknown CPU"
+def cpu_model() -> str:
+  """The CPU's model name (``/proc/cpuinfo``), or what ``platform`` knows."""
   try:
     for line in Path("/proc/cpuinfo").read_text().splitlines():
       if line.startswith("model name"):
-        model = line.split(":", 1)[1].strip()
-        break
+        return line.split(":", 1)[1].strip()
   except OSError:
     pass
+  return platform.processor() or "unknown"
+
+
+def machine() -> str:
+  """One line naming the machine the numbers come from."""
+  model = cpu_model()
   dev = ", ".join(str(d) for d in jax.devices())
   return (f"{platform.system()} {platform.machine()}, {model}, os.cpu_count() = {os.cpu_count()}, "
           f"jax {jax.__version__} on {jax.default_backend()} ({dev}), python {platform.python_version()}")

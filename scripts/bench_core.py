@@ -45,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
+from _common import cpu_model  # noqa: E402  (scripts/ is on sys.path when run as a script)
+
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = {"2c": (2, True), "2": (2, False), "3": (3, False), "4": (4, False)}  # name -> (n_contacts, coplanar)
 INPUT_KEYS = ("com", "com_vel", "mass", "points", "normals", "mu", "mask")
@@ -226,16 +228,6 @@ def time_reference(pool: dict, n: int):
     pieces.append(r.n_pieces)
   per_state = (time.perf_counter() - t0) / n
   return dict(states=n, per_state_s=per_state, lps_mean=float(np.mean(lps)), pieces_mean=float(np.mean(pieces)))
-
-
-def cpu_model() -> str:
-  try:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-      if line.startswith("model name"):
-        return line.split(":", 1)[1].strip()
-  except OSError:
-    pass
-  return platform.processor() or "unknown"
 
 
 def git_revision() -> str:
