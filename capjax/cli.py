@@ -2,11 +2,19 @@
 
 Subcommands:
 
-* ``capjax label``: generate random multi-contact states
-  (:func:`capjax.scenarios.random_multi_contact`), judge them with
-  :func:`capjax.capturability` and the two capture-point baselines
-  (:mod:`capjax.baselines`), and write ``labels.npz`` + ``README.txt`` into
-  ``--out``, with a summary on stdout.
+* ``capjax label`` (no arguments): the paper's push-recovery experiment on the
+  built-in humanoid (:func:`capjax.mjx.experiment.run_experiment`): push it
+  ``--rollouts`` times in ``--scene`` (default ``flat``, 300 rollouts), simulate
+  each push in MJX for ``--duration`` seconds, label every recorded state with
+  :func:`capjax.capturability` and the two capture-point baselines, and write
+  the labelled dataset (``labels.npz`` + ``README.txt``), a summary
+  (``summary.txt``, ``summary.json``, also printed) and plots (margin over time,
+  ROC of the t=0 margin, lead-time histogram) into ``--out`` (default ``out``).
+* ``capjax label --contacts {2,3,4} --n N --out DIR``: random multi-contact
+  states (:func:`capjax.scenarios.random_multi_contact`) instead, judged by the
+  engine and the baselines, written as ``labels.npz`` + ``README.txt`` (any of
+  ``--contacts``, ``--n``, ``--coplanar``, ``--mu`` selects this job; it needs
+  ``--n`` and ``--out``; ``--contacts`` defaults to 2).
 
 Run ``capjax COMMAND --help`` for the options. :func:`main` takes the argument
 list (``sys.argv[1:]`` when ``None``) and returns the exit code; bad arguments
@@ -40,6 +48,18 @@ from capjax.types import CentroidalState, Contacts, Result, Status
 GRAVITY = (0.0, 0.0, -9.81)
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 
+#: The humanoid's scenes (the same names as capjax.mjx.SCENES, which imports mujoco; the CLI
+#: imports it only when the humanoid job runs).
+HUMANOID_SCENES = ("flat", "tilted", "wall_hand", "two_hands")
+
+#: Defaults of the humanoid job (``capjax label`` without arguments).
+HUMANOID_DEFAULTS = {"scene": "flat", "rollouts": 300, "push_min": 0.0, "push_max": 1.5, "duration": 1.5,
+                     "record_every": 5, "batch": 100, "out": Path("out")}
+
+#: Options of each job (their dests); giving one of the other job's is an error.
+RANDOM_OPTIONS = ("contacts", "coplanar", "n", "mu")
+HUMANOID_OPTIONS = ("scene", "rollouts", "push_max", "push_min", "duration", "record_every")
+
 
 # ---------------------------------------------------------------------------
 # Argument types: argparse turns their ArgumentTypeError into a usage error.
@@ -55,6 +75,16 @@ def _int_at_least(lo: int) -> Callable[[str], int]:
     return value
 
   return parse
+
+
+def _nonnegative_float(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+  if not (math.isfinite(value) and value >= 0):
+    raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+  return value
 
 
 def _positive_float(text: str) -> float:
@@ -74,29 +104,56 @@ def build_parser() -> argparse.ArgumentParser:
   commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
   label = commands.add_parser(
-      "label", help="label random multi-contact states with their capturability",
-      description="Generate N random multi-contact states and label them with capjax.capturability. "
-      "Writes OUT/labels.npz (inputs and every Result field) and OUT/README.txt (what each key means).")
-  # No default on purpose: a later version runs a simulated humanoid when
-  # --contacts is not given; until then it means 2 (see _label).
-  label.add_argument("--contacts", type=int, choices=(2, 3, 4), default=None,
-                     help="number of rectangular contacts (4 corner points each) (default: 2)")
-  label.add_argument("--coplanar", action="store_true", help="all contacts flat on the ground z = 0")
-  label.add_argument("--n", type=_int_at_least(1), required=True, metavar="N", help="number of states")
-  label.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if needed)")
-  label.add_argument("--seed", type=_int_at_least(0), default=0, help="PRNG seed (default: 0)")
-  precision = label.add_mutually_exclusive_group()
+      "label", help="label states with their capturability: pushed humanoid rollouts (default) or random states",
+      description="Without arguments: push the built-in humanoid --rollouts times in --scene, simulate each push "
+      "in MJX, label every recorded state with capjax.capturability and the capture-point baselines, and write "
+      "OUT/labels.npz, OUT/README.txt, OUT/summary.{txt,json} and plots into OUT (default: out). "
+      "With --contacts / --n: label N random multi-contact states instead, written to OUT/labels.npz and "
+      "OUT/README.txt (--n and --out required).")
+  sim = label.add_argument_group("humanoid rollouts (the default job)")
+  sim.add_argument("--scene", choices=HUMANOID_SCENES, default=None,
+                   help=f"scene of the built-in humanoid (default: {HUMANOID_DEFAULTS['scene']})")
+  sim.add_argument("--rollouts", type=_int_at_least(1), default=None, metavar="R",
+                   help=f"number of pushes (default: {HUMANOID_DEFAULTS['rollouts']})")
+  sim.add_argument("--push-max", type=_positive_float, default=None, metavar="V",
+                   help="largest CoM speed right after a push [m/s]; speeds are uniform in [push-min, push-max] "
+                        f"(default: {HUMANOID_DEFAULTS['push_max']})")
+  sim.add_argument("--push-min", type=_nonnegative_float, default=None, metavar="V",
+                   help=f"smallest CoM speed after a push [m/s] (default: {HUMANOID_DEFAULTS['push_min']})")
+  sim.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                   help=f"simulated time after each push [s] (default: {HUMANOID_DEFAULTS['duration']})")
+  sim.add_argument("--record-every", type=_int_at_least(1), default=None, metavar="STEPS",
+                   help="label one state every STEPS simulation steps of 2 ms "
+                        f"(default: {HUMANOID_DEFAULTS['record_every']}, i.e. every 10 ms)")
+  sim.add_argument("--no-plots", dest="plots", action="store_false", help="skip the PNG plots")
+  sim.add_argument("--all-cpus", action="store_true",
+                   help="do not pin the process to one CPU core (on CPU it is pinned by default: a multi-threaded "
+                        "XLA:CPU process running MJX rollouts was seen to hang; see capjax.mjx.experiment)")
+  rand = label.add_argument_group("random states (--contacts / --n)")
+  # None: not given, so that any of these can select the random-states job.
+  rand.add_argument("--contacts", type=int, choices=(2, 3, 4), default=None,
+                    help="number of rectangular contacts (4 corner points each) (default: 2)")
+  rand.add_argument("--coplanar", action="store_true", default=None, help="all contacts flat on the ground z = 0")
+  rand.add_argument("--n", type=_int_at_least(1), default=None, metavar="N", help="number of states (required)")
+  rand.add_argument("--mu", type=_positive_float, default=None, help="friction coefficient (default: 0.5)")
+  common = label.add_argument_group("both jobs")
+  common.add_argument("--out", type=Path, default=None, metavar="DIR",
+                      help="output directory, created if needed (default for the humanoid job: "
+                           f"{HUMANOID_DEFAULTS['out']}; required with --n)")
+  common.add_argument("--seed", type=_int_at_least(0), default=0, help="PRNG seed (default: 0)")
+  precision = common.add_mutually_exclusive_group()
   precision.add_argument("--float32", dest="dtype", action="store_const", const="float32",
-                         help="generate and label in float32")
+                         help="generate (simulate) and label in float32")
   precision.add_argument("--float64", dest="dtype", action="store_const", const="float64",
-                         help="generate and label in float64 (default)")
-  label.add_argument("--batch", type=_int_at_least(1), default=10000, metavar="B",
-                     help="states per engine call; one compilation serves every chunk (default: 10000)")
-  label.add_argument("--mu", type=_positive_float, default=0.5, help="friction coefficient (default: 0.5)")
-  label.add_argument("--no-baselines", dest="baselines", action="store_false",
-                     help="skip the two capture-point baseline margins (columns cp_margin_*)")
-  label.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
-                     help="progress bar on stderr: auto = only when stderr is a terminal (default: auto)")
+                         help="generate (simulate) and label in float64 (default)")
+  common.add_argument("--batch", type=_int_at_least(1), default=None, metavar="B",
+                      help="states per engine call (random states, default: 10000), or rollouts per simulation "
+                           f"and labelling call (humanoid, default: {HUMANOID_DEFAULTS['batch']}); one compilation "
+                           "serves every chunk")
+  common.add_argument("--no-baselines", dest="baselines", action="store_false",
+                      help="skip the two capture-point baseline margins (columns cp_margin_*)")
+  common.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                      help="progress bar on stderr: auto = only when stderr is a terminal (default: auto)")
   label.set_defaults(func=_label, dtype="float64")
   return parser
 
@@ -104,9 +161,46 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
   """Runs the ``capjax`` command line on ``argv`` and returns the exit code."""
   argv = sys.argv[1:] if argv is None else list(argv)
-  args = build_parser().parse_args(argv)
+  parser = build_parser()
+  args = parser.parse_args(argv)
   args.argv = argv  # recorded in the outputs
+  if args.command == "label":
+    resolve_label_job(args, parser)
   return args.func(args)
+
+
+def resolve_label_job(args: argparse.Namespace, parser: argparse.ArgumentParser) -> argparse.Namespace:
+  """Picks the ``label`` job (``args.job``: ``"humanoid"`` or ``"random"``) and fills in its defaults.
+
+  Any random-state option (``--contacts``, ``--n``, ``--coplanar``, ``--mu``)
+  selects the random-states job, which needs ``--n`` and ``--out``; otherwise the
+  humanoid job runs. Mixing the two jobs' options is a usage error (exit 2).
+  """
+  given = lambda names: [n for n in names if getattr(args, n) is not None]
+  flag = lambda name: "--" + name.replace("_", "-")
+  random_given, humanoid_given = given(RANDOM_OPTIONS), given(HUMANOID_OPTIONS)
+  if random_given and humanoid_given:
+    parser.error(f"{', '.join(map(flag, humanoid_given))} (humanoid rollouts) cannot be combined with "
+                 f"{', '.join(map(flag, random_given))} (random states)")
+  if random_given and (args.plots is False or args.all_cpus):
+    parser.error("--no-plots and --all-cpus belong to the humanoid job")
+  if random_given:
+    args.job = "random"
+    missing = [f for f, v in (("--n", args.n), ("--out", args.out)) if v is None]
+    if missing:
+      parser.error(f"the random-states job (--contacts / --n) needs {' and '.join(missing)}")
+    args.contacts = 2 if args.contacts is None else args.contacts
+    args.coplanar = bool(args.coplanar)
+    args.mu = 0.5 if args.mu is None else args.mu
+    args.batch = 10000 if args.batch is None else args.batch
+  else:
+    args.job = "humanoid"
+    for name in HUMANOID_OPTIONS + ("batch", "out"):
+      if getattr(args, name) is None:
+        setattr(args, name, HUMANOID_DEFAULTS[name])
+    if args.push_min > args.push_max:
+      parser.error(f"--push-min ({args.push_min}) must be <= --push-max ({args.push_max})")
+  return args
 
 
 # ---------------------------------------------------------------------------
@@ -325,9 +419,37 @@ def _version() -> str:
 
 
 def _label(args: argparse.Namespace) -> int:
-  """``capjax label``: generate, label, write, summarize."""
+  """``capjax label``: the humanoid job or the random-states job (see :func:`resolve_label_job`)."""
+  if getattr(args, "job", "random") == "humanoid":
+    return _label_humanoid(args)
+  return _label_random(args)
+
+
+def _label_humanoid(args: argparse.Namespace) -> int:
+  """``capjax label`` (humanoid): push, simulate, label, write, summarize."""
+  if not args.all_cpus:
+    # Before the first JAX computation (and the first mujoco.mjx import that builds arrays).
+    from capjax.mjx.experiment import pin_to_one_cpu
+    pin_to_one_cpu()
+  from capjax.mjx import experiment
+  float64 = args.dtype == "float64"
+  enabled = {"auto": None, "always": True, "never": False}[args.progress]
+  command = shlex.join(["capjax", *args.argv])
+  with jax.enable_x64(float64):
+    with Progress(args.rollouts, f"{args.scene} rollouts", unit="rollouts", enabled=enabled) as bar:
+      exp = experiment.run_experiment(args.scene, args.rollouts, (args.push_min, args.push_max), args.duration,
+                                      args.seed, record_every=args.record_every, batch=args.batch,
+                                      baselines="all" if args.baselines else "none", progress=bar)
+  paths = experiment.write_outputs(exp, args.out, command=command, plots=args.plots)
+  print(experiment.summary_text(exp.summary))
+  print("wrote " + ", ".join(str(p) for p in paths))
+  return 0
+
+
+def _label_random(args: argparse.Namespace) -> int:
+  """``capjax label --contacts / --n``: generate, label, write, summarize."""
   t_start = time.perf_counter()
-  n_contacts = 2 if args.contacts is None else args.contacts
+  n_contacts = args.contacts
   float64 = args.dtype == "float64"
   out_dir: Path = args.out
   out_dir.mkdir(parents=True, exist_ok=True)

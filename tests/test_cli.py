@@ -3,7 +3,9 @@
 ``capjax label`` runs at a tiny size with ``--batch 8`` on 20 states, so that
 there are three chunks and the last one is padded; its saved outputs must be
 exactly what one direct :func:`capjax.capturability` call gives on the saved
-inputs.
+inputs. ``capjax label`` without arguments (the humanoid job) is checked for
+its defaults without running, and run at a tiny size in a fresh process (where
+it pins itself to one CPU core, see :mod:`capjax.mjx.experiment`).
 """
 
 from __future__ import annotations
@@ -11,6 +13,9 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -91,7 +96,16 @@ def test_label_without_baselines(tmp_path):
     ["label", "--n", "5", "--out", "x", "--mu", "-1"],
     ["label", "--n", "5", "--out", "x", "--float32", "--float64"],
     ["label", "--n", "5"],
+    ["label", "--contacts", "3"],
     [],
+    ["label", "--scene", "moon"],
+    ["label", "--rollouts", "0"],
+    ["label", "--duration", "0"],
+    ["label", "--push-max", "-1"],
+    ["label", "--push-min", "2", "--push-max", "1"],
+    ["label", "--scene", "flat", "--n", "5", "--out", "x"],
+    ["label", "--rollouts", "5", "--contacts", "2"],
+    ["label", "--no-plots", "--n", "5", "--out", "x"],
 ])
 def test_bad_arguments_are_argparse_errors(argv, capsys):
   with pytest.raises(SystemExit) as exc:
@@ -116,3 +130,50 @@ def test_progress_line_and_tty_rule():
   with Progress(3, stream=silent) as bar:
     bar.update(3)
   assert silent.getvalue() == ""
+
+
+def test_label_without_arguments_is_the_humanoid_job():
+  parser = cli.build_parser()
+  args = cli.resolve_label_job(parser.parse_args(["label"]), parser)
+  assert args.job == "humanoid" and args.func is cli._label
+  assert (args.scene, args.rollouts, args.out, args.batch) == ("flat", 300, Path("out"), 100)
+  assert (args.push_min, args.push_max, args.duration, args.record_every) == (0.0, 1.5, 1.5, 5)
+  assert args.baselines and args.plots and not args.all_cpus and args.dtype == "float64"
+  args = cli.resolve_label_job(parser.parse_args(["label", "--scene", "two_hands", "--rollouts", "7",
+                                                  "--push-max", "0.8", "--duration", "0.5", "--out", "o"]), parser)
+  assert (args.job, args.scene, args.rollouts, args.push_max, args.duration, args.out) == (
+      "humanoid", "two_hands", 7, 0.8, 0.5, Path("o"))
+  # any random-state option selects the random-states job, with its old defaults
+  args = cli.resolve_label_job(parser.parse_args(["label", "--n", "4", "--out", "o"]), parser)
+  assert (args.job, args.contacts, args.coplanar, args.mu, args.batch) == ("random", 2, False, 0.5, 10000)
+  assert cli.HUMANOID_SCENES == ("flat", "tilted", "wall_hand", "two_hands")
+
+
+@pytest.mark.slow
+def test_label_humanoid_tiny(tmp_path):
+  """``capjax label`` on 4 pushes of 0.3 s (2 batches): files, shapes, summary."""
+  cmd = [sys.executable, "-m", "capjax.cli", "label", "--rollouts", "4", "--duration", "0.3", "--batch", "2",
+         "--push-min", "0.3", "--out", str(tmp_path)]
+  for attempt in range(2):  # a hang (see capjax.mjx.experiment) is killed and run again once
+    try:
+      proc = subprocess.run(cmd, capture_output=True, text=True, timeout=480)
+      break
+    except subprocess.TimeoutExpired:
+      if attempt:
+        raise
+  assert proc.returncode == 0, proc.stdout + proc.stderr
+  for text in ("scene flat: 4 rollouts", "t=0 margin", "AUC", "lead time", "height heuristic", "env-steps/s"):
+    assert text in proc.stdout, text
+  for name in ("labels.npz", "README.txt", "summary.json", "summary.txt", "margin_over_time.png"):
+    assert (tmp_path / name).stat().st_size > 0, name
+  d = dict(np.load(tmp_path / "labels.npz"))
+  n, t = 4, 30
+  assert d["margin"].shape == d["cp_margin_support_polygon"].shape == (n, t) and d["fell"].shape == (n,)
+  assert d["time"].shape == (t,) and d["points"].shape == (n, t, 12, 3) and d["margin"].dtype == np.float64
+  assert np.all(np.isfinite(d["margin"])) and np.all(d["push_speed"] >= 0.3 - 1e-9)
+  readme = (tmp_path / "README.txt").read_text()
+  assert "(undocumented)" not in readme and all(f"  {k}  " in readme for k in d)
+  summary = json.loads((tmp_path / "summary.json").read_text())
+  assert summary["command"].startswith("capjax label --rollouts 4")
+  assert summary["n_rollouts"] == n and summary["settings"]["scene"] == "flat"
+  assert summary["timing"]["n_batches"] == 2

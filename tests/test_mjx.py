@@ -6,10 +6,18 @@ contact capacity so that they compile once. The jitted functions take ``(qpos,
 qvel)`` arrays, not an ``mjx.Data``: a Data returned by a jitted MJX call does not
 hit the jit cache of the Data it came from (its static contact fields hash
 differently), and each miss costs a full recompile.
+
+Rollouts (``mjx.step`` in a long scan) run in worker processes pinned to one CPU
+core each, not in the pytest process: a multi-threaded XLA:CPU process running
+them was seen to hang (see :mod:`capjax.mjx.experiment`); a worker that hangs is
+killed and run again once.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import os
 import subprocess
 import sys
 
@@ -227,27 +235,123 @@ def test_label_rollout_synthetic(rest):
                                  contacts=jax.tree_util.tree_map(tile, s.contacts))
   slide = np.zeros((n, t))
   slide[1, 4:] = 0.2  # env 1 falls at record 4
+  speed = np.full((n, t), 0.5)
+  speed[0, -1] = 0.005  # env 0 has stopped at the end
   traj = rollout.Trajectory(time=times, state=state, n_dropped=jnp.zeros((n, t), jnp.int32),
-                            base_height=jnp.full((n, t), 0.78), slide=jnp.asarray(slide))
+                            base_height=jnp.full((n, t), 0.78), slide=jnp.asarray(slide), speed=jnp.asarray(speed))
   lab = rollout.label_rollout(traj)
   np.testing.assert_array_equal(lab.fell, [False, True])
   np.testing.assert_allclose(lab.fall_time, [np.inf, 0.4])
+  np.testing.assert_array_equal(lab.fall_cause, [0, rollout.FALL_SLIDE])
+  np.testing.assert_array_equal(lab.settled, [True, False])
   np.testing.assert_array_equal(lab.capturable_at_push, [True, True])
   assert np.isnan(lab.lead_time[0]) and np.isnan(lab.height_lead_time[0])
   np.testing.assert_allclose(lab.lead_time[1], 0.3)
   np.testing.assert_allclose(lab.height_lead_time[1], 0.2)
+  # the capture-point margins of every record, from the same states: env 0's capture point stays
+  # inside the feet, env 1's leaves them at record 1 (3 m/s), so they warn 0.3 s ahead as well
+  assert set(lab.cp_margin) == set(capjax.baselines.REGIONS) == set(lab.cp_lead_time)
+  for region, m in lab.cp_margin.items():
+    m = np.asarray(m)
+    assert m.shape == (n, t) and np.all(m[0] > 0) and m[1, 0] > 0 and np.all(m[1, 1:] < 0), region
+    ref = capjax.capture_point_margin(state.com, state.com_vel, state.contacts, region)
+    np.testing.assert_allclose(m, ref, atol=1e-12)
+    assert np.isnan(lab.cp_lead_time[region][0])
+    np.testing.assert_allclose(lab.cp_lead_time[region][1], 0.3)
+  # a fall through the floor (pelvis low), a diverged state; and baselines at the push only
+  low = traj._replace(base_height=jnp.asarray(np.where(np.arange(t) >= 3, 0.3, 0.78) * np.ones((n, 1))),
+                      state=dataclasses.replace(state, com=state.com.at[0, 5, 0].set(jnp.nan)))
+  lab2 = rollout.label_rollout(low, baselines="push", result=lab.result)
+  np.testing.assert_array_equal(lab2.fell, [True, True])
+  np.testing.assert_allclose(lab2.fall_time, [0.3, 0.3])
+  np.testing.assert_array_equal(lab2.fall_cause, [rollout.FALL_HEIGHT, rollout.FALL_HEIGHT])
+  for m in lab2.cp_margin.values():
+    assert np.all(np.isfinite(np.asarray(m)[:, 0])) and np.all(np.isnan(np.asarray(m)[:, 1:]))
+  assert lab2.cp_lead_time == {}
+  bad = traj._replace(slide=jnp.asarray(np.where(np.arange(t) == 2, np.nan, 0.0) * np.ones((n, 1))))
+  lab3 = rollout.label_rollout(bad, baselines="none", result=lab.result)
+  np.testing.assert_array_equal(lab3.fall_cause, [rollout.FALL_DIVERGED] * 2)
+  assert lab3.cp_margin == {} and lab3.cp_lead_time == {}
+
+
+# A short batched rollout of every scene, labelled by run_experiment, in worker processes
+# pinned to one core each (capjax.mjx.experiment: a multi-threaded XLA:CPU process running
+# MJX rollouts can hang; the pytest process itself is multi-threaded). Two workers, two scenes
+# each, run in parallel when there are two cores.
+_SCENE_WORKER = r"""
+import json, sys
+from capjax.mjx import experiment
+experiment.pin_to_one_cpu(int(sys.argv[1]))
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+for scene in sys.argv[3:]:
+  exp = experiment.run_experiment(scene, 3, (0.2, 1.5), 0.04, 0, record_every=5, batch=3, baselines="all")
+  np.savez(f"{sys.argv[2]}/{scene}.npz", **exp.arrays)
+  with open(f"{sys.argv[2]}/{scene}.json", "w") as f:
+    json.dump(exp.summary, f)
+"""
+
+
+def _run_workers(groups, out, timeout=420):
+  """Runs one worker per scene group, each pinned to its own core (or all on one); retries a hang once."""
+  cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
+  pending = list(groups)
+  for attempt in range(2):
+    procs = []
+    while pending:
+      batch, pending = pending[:len(cpus)], pending[len(cpus):]
+      procs += [(g, subprocess.Popen([sys.executable, "-c", _SCENE_WORKER, str(cpu), str(out), *g],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+                for g, cpu in zip(batch, cpus)]
+      for g, p in procs[-len(batch):]:
+        try:
+          p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+          p.kill()
+          p.communicate()
+    failed = [(g, p) for g, p in procs if p.returncode != 0]
+    if not failed:
+      return
+    pending = [g for g, _ in failed]
+  raise AssertionError(f"scene workers failed: {[(g, p.returncode) for g, p in failed]}")
 
 
 @pytest.mark.slow
-def test_rollout_runs():
-  """A tiny batched rollout: shapes, finite states, and the pushed start as record 0."""
+def test_every_scene_short_rollout_labelled(tmp_path):
+  """3 pushes x 20 steps per scene, 4 records each, labelled; the labels are the engine's on the saved states."""
   from capjax.mjx import rollout
-  m = cmjx.load_scene("flat")
-  basis = rollout.push_basis(m)
-  v = rollout.sample_pushes(jax.random.PRNGKey(1), basis, 2, 0.5)
-  traj = rollout.make_rollout(m, 6, record_every=2, max_contacts=K)(v)
-  assert traj.time.shape == (3,) and traj.state.com.shape == (2, 3, 3)
-  assert traj.state.contacts.points.shape == (2, 3, K, 3)
-  assert np.all(np.isfinite(np.asarray(traj.state.com_vel)))
-  np.testing.assert_allclose(traj.state.com_vel[:, 0], np.asarray(v) @ basis.com_jac.T, atol=1e-9)
-  assert np.all(np.asarray(traj.state.contacts.mask.sum(-1)) == 8) and np.all(np.asarray(traj.slide) < 0.01)
+  _run_workers([["flat", "tilted"], ["wall_hand", "two_hands"]], tmp_path)
+  arrays = {}
+  for name in cmjx.SCENES:
+    a = dict(np.load(tmp_path / f"{name}.npz"))
+    summary = json.loads((tmp_path / f"{name}.json").read_text())
+    arrays[name] = a
+    n, t = 3, 4
+    np.testing.assert_allclose(a["time"], [0.0, 0.01, 0.02, 0.03])
+    assert a["margin"].shape == a["status"].shape == a["slide"].shape == (n, t), name
+    assert a["points"].shape == (n, t, K, 3) and a["qvel0"].shape == (n, 36), name
+    # the pushed start: every keyframe contact active and still, the push's CoM speed in range
+    assert np.all(a["mask"][:, 0].sum(-1) == cmjx.EXPECTED_CONTACTS[name]) and np.all(a["n_dropped"] == 0), name
+    assert np.all(a["slide"][:, 0] < 1e-3), name
+    # record 0 is the pushed start: its CoM velocity is the push's, through the CoM Jacobian
+    basis = rollout.push_basis(cmjx.load_scene(name))
+    np.testing.assert_allclose(a["com_vel"][:, 0], a["qvel0"] @ basis.com_jac.T, atol=1e-9)
+    np.testing.assert_allclose(a["speed"][:, 0], np.linalg.norm(a["qvel0"], axis=-1), rtol=1e-12)
+    np.testing.assert_allclose(a["push_speed"], np.linalg.norm(a["com_vel"][:, 0], axis=-1))
+    assert np.all(a["push_speed"] <= 1.5 + 1e-9) and a["push_speed"].max() > 0.2, name
+    for key in ("com", "com_vel", "margin", "speed", "base_height", "cp_margin_convex_hull",
+                "cp_margin_support_polygon"):
+      assert np.all(np.isfinite(a[key])), (name, key)
+    np.testing.assert_array_equal(a["capturable_at_push"], a["capturable"][:, 0])
+    assert a["fell"].dtype == bool and np.all(np.isnan(a["lead_time"][~a["fell"]])), name
+    assert summary["n_rollouts"] == n and summary["n_states_labelled"] == n * t
+    assert set(summary["predictors"]) == {"capjax", "cp_convex_hull", "cp_support_polygon"}
+  # the saved labels are the engine's and the baselines' answers on the saved states
+  cat = lambda key: np.concatenate([arrays[s][key].reshape((-1,) + arrays[s][key].shape[2:]) for s in cmjx.SCENES])
+  contacts = capjax.Contacts(points=cat("points"), normals=cat("normals"), mu=cat("mu"), mask=cat("mask"))
+  res = capjax.capturability(cat("com"), cat("com_vel"), contacts, cat("mass"))
+  np.testing.assert_array_equal(res.status, cat("status"))
+  np.testing.assert_allclose(res.margin, cat("margin"), rtol=1e-9, atol=1e-12)
+  hull = capjax.capture_point_margin(cat("com"), cat("com_vel"), contacts, "convex_hull")
+  np.testing.assert_allclose(hull, cat("cp_margin_convex_hull"), atol=1e-9)

@@ -4,13 +4,16 @@ From a scene's standing keyframe a random push changes the generalized velocity
 inside the null space of the contact points' Jacobian (the contact points stay
 still, as in the paper); a swappable controller then tries to hold the initial
 posture. :func:`make_rollout` simulates a batch of pushes (``vmap`` over
-environments, ``lax.scan`` over time) and records what the labels need;
-:func:`label_rollout` judges every ``(env, t)`` state with
-:func:`capjax.capturability`, finds the simulated outcome (fell: a contact point
-slid more than ``slide_limit``, or the base dropped below ``min_base_height``) and
-how long before the fall each predictor warned: the engine's margin (went and
-stayed <= 0) and a CoM-height heuristic (the CoM dropped ``height_drop`` below
-its start and stayed there).
+environments, ``lax.scan`` over time) and records one state every
+``record_every`` steps; :func:`label_rollout` judges every recorded ``(env, t)``
+state with :func:`capjax.capturability` and the two capture-point margins
+(:func:`baseline_margins`, from the same centroidal states), finds the simulated
+outcome (fell: a contact point slid more than ``slide_limit``, or the base
+dropped below ``min_base_height``, or the state diverged; see
+:func:`label_rollout`) and how long before the fall each predictor warned: the
+engine's margin (went and stayed <= 0), a CoM-height heuristic (the CoM dropped
+``height_drop`` below its start and stayed there) and the capture-point margins.
+:mod:`capjax.mjx.experiment` runs the whole experiment.
 
 The default controller is a joint PD to the initial posture plus MuJoCo's bias
 forces (``qfrc_bias``) on the actuated joints, clipped to the torque limits: a
@@ -311,7 +314,7 @@ def baseline_margins(state: CentroidalState, regions: Sequence[str] = cp_baselin
 
 
 def label_rollout(traj: Trajectory, *, slide_limit: float = 0.1, min_base_height: float = 0.5,
-                  height_drop: float = 0.1, settle_speed: float = 0.01, baselines: str = "push",
+                  height_drop: float = 0.1, settle_speed: float = 0.01, baselines: str = "all",
                   config: Config = Config(), result: Optional[capjax.Result] = None,
                   cp_margin: Optional[Dict[str, jax.Array]] = None) -> Labels:
   """Labels a :class:`Trajectory` with the engine, the baselines and the simulated outcome.
@@ -338,9 +341,9 @@ def label_rollout(traj: Trajectory, *, slide_limit: float = 0.1, min_base_height
     min_base_height: the base below this height [m] is a fall.
     height_drop: the heuristic warns once the CoM is this much [m] below its start.
     settle_speed: :attr:`Labels.settled` threshold on ``||qvel||`` at the last record.
-    baselines: the capture-point margins: ``"all"`` records, the ``"push"`` record
-      only (cheap: the support polygon costs about as much as the engine per
-      state), or ``"none"``.
+    baselines: the capture-point margins: at ``"all"`` records (the support
+      polygon costs about twice the engine per state), at the ``"push"`` record
+      only, or ``"none"``.
     config: engine settings.
     result: the engine's result on ``traj.state`` if already computed (e.g. in
       chunks); skips the engine call.
