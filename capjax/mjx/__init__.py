@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from capjax.mjx.bridge import (DEFAULT_MARGIN, centroidal_state, com_state, extract_contacts, robot_bodies,
                                robot_geoms, root_body)
+from capjax.mjx.rollout import label_rollout, make_rollout, pd_controller, sample_pushes
 from capjax.mjx.scenes import (EXPECTED_CONTACTS, JOINT_VELOCITY_LIMITS, SCENES, humanoid_path,
                                joint_velocity_limits, load_scene, scene_path)
 
@@ -31,4 +32,8 @@ __all__ = [
     "robot_geoms",
     "root_body",
     "DEFAULT_MARGIN",
+    "label_rollout",
+    "make_rollout",
+    "pd_controller",
+    "sample_pushes",
 ]
