@@ -96,10 +96,11 @@ def test_tiny_pivot_in_a_degenerate_vertex_is_refused():
     assert int(r.status) == Status.ZERO_VELOCITY and bool(r.capturable)
   assert reference_capturability(com, np.zeros(3), P, N, 0.5 * np.ones(9)).capturable
 
-
-@pytest.mark.xfail(reason="known defect: a C3.3 verdict depends on the batch size (reversal sub-batch); "
-                   "see the session-2 closing note", strict=False)
 def test_verdict_does_not_depend_on_the_batch_size():
+  # A C3.3 restart starts at rest; the closed-form stop of a swing from rest
+  # (a0 > 0 against gamma < 0) was missing, so the walk ran past its stop in
+  # zero time, and whether a zero-length first piece hid that depended on the
+  # batch's rounding. The state reaches the static interval on its 2nd restart.
   com = jnp.array([-0.26458621857277204, 0.4220241851062835, 0.05666066021711729])
   vel = jnp.array([0.5661361460266018, -0.12689372027245593, -0.9200893688513985])
   points = jnp.array([[0.19078057032790272, 0.09535902814677719, 0.13529544940769103],
@@ -113,9 +114,11 @@ def test_verdict_does_not_depend_on_the_batch_size():
   n1 = [0.12005355305397535, 0.16787673711825427, 0.9784705133695368]
   n2 = [-0.07431290591428875, 0.09525880058779114, 0.9926748475332442]
   contacts = capjax.make_contacts(points, jnp.array([n1] * 4 + [n2] * 4), 0.5)
-  statuses = set()
-  for size in (1, 64):
+  statuses, margins = set(), []
+  for size in (1, 16, 64, 128):
     r = capjax.capturability(jnp.broadcast_to(com, (size, 3)), jnp.broadcast_to(vel, (size, 3)),
                              jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (size,) + x.shape), contacts))
     statuses |= set(np.asarray(r.status).tolist())
-  assert len(statuses) == 1, statuses
+    margins += np.asarray(r.margin).tolist()
+  assert statuses == {int(Status.C3_3_CAPTURABLE)}, statuses
+  np.testing.assert_allclose(margins, margins[0], rtol=1e-9)

@@ -58,3 +58,39 @@ def test_tangent_stop_has_finite_derivatives():
   # disc = a0^2 - gamma d0^2 = 0: the stop is a double root.
   grads = jax.grad(lambda d0, a, g: integrate.piece(d0, a, g, 10.0).du, argnums=(0, 1, 2))(1.0, -2.0, 4.0)
   assert all(np.isfinite(float(g)) for g in grads)
+
+
+def test_piece_from_rest_matches_ode_solver():
+  # The C3.3 restarts start at rest: a0 > 0 against gamma < 0 swings out and
+  # stops at u = 2 a0 / -gamma after pi / sqrt(-gamma), a0 < 0 stops at once,
+  # gamma >= 0 with a0 > 0 never stops.
+  rng = np.random.default_rng(2)
+  n = 80
+  a0 = rng.uniform(-3, 3, n)
+  gamma = rng.choice([-1, 1], n) * 10 ** rng.uniform(-3, 1.5, n)
+  ab = rng.uniform(0.01, 2.0, n)
+  for i in range(n):
+    p = integrate.piece(0.0, a0[i], gamma[i], ab[i])
+    if a0[i] < 0:
+      assert bool(p.stopped) and float(p.du) == 0.0 and float(p.dt) == 0.0
+      continue
+    stop = lambda t, y: y[1]
+    stop.terminal, stop.direction = True, -1
+    edge = lambda t, y: y[0] - ab[i]
+    edge.terminal = True
+    sol = solve_ivp(lambda t, y: [y[1], a0[i] + gamma[i] * y[0]], [0, 100], [0.0, 0.0], events=[stop, edge],
+                    rtol=1e-11, atol=1e-13, method="DOP853")
+    assert bool(p.stopped) == (sol.t_events[0].size > 0), i
+    np.testing.assert_allclose(float(p.du), sol.y[0, -1], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(float(p.dalpha), max(sol.y[1, -1], 0.0), rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(float(p.dt), sol.t[-1], rtol=1e-7, atol=1e-9)
+    if p.stopped:
+      np.testing.assert_allclose(float(p.dt), np.pi / np.sqrt(-gamma[i]), rtol=1e-9)
+
+
+def test_derivatives_finite_from_rest():
+  f = lambda d0, b, g, u: sum(integrate.piece(d0, b, g, u)[:3])
+  for args in [(0.0, 2.0, -4.0, 10.0), (0.0, 2.0, -4.0, 0.3), (0.0, -2.0, -4.0, 1.0), (0.0, 0.0, -4.0, 1.0),
+               (0.0, 2.0, 4.0, 1.0), (0.0, 2.0, 0.0, 1.0)]:
+    grads = jax.grad(f, argnums=(0, 1, 2, 3))(*map(jnp.asarray, args))
+    assert all(np.isfinite(float(g)) for g in grads), (args, grads)
