@@ -23,3 +23,25 @@ def testdata():
   if not TESTDATA.exists():
     pytest.skip(f"outside test data not found at {TESTDATA}")
   return dict(np.load(TESTDATA))
+
+
+# CI's crash fallback (.ci/run) reruns only the test files a crashed run did
+# not finish: with CAPJAX_TEST_PROGRESS set, every collected test and every
+# finished one is appended to that file as it happens.
+_PROGRESS = os.environ.get("CAPJAX_TEST_PROGRESS")
+
+
+def pytest_collection_finish(session):
+  if _PROGRESS:
+    with open(_PROGRESS, "a") as f:
+      f.writelines(f"collected {item.nodeid}\n" for item in session.items)
+
+
+def pytest_runtest_logreport(report):
+  if not _PROGRESS:
+    return
+  with open(_PROGRESS, "a") as f:
+    if report.failed:
+      f.write(f"failed {report.nodeid}\n")
+    if report.when == "teardown":
+      f.write(f"done {report.nodeid}\n")

@@ -1,0 +1,343 @@
+"""The paper's balance controller (Appendix D): task-space inverse dynamics as one QP.
+
+Per control step, for the robot state ``(q, v)`` with ``K`` contact points held
+fixed, the QP (30) of the paper over ``(dv, f, tau)`` is
+
+    minimize    w_com ||ddc - ddc_des||^2 + ||ddq_j - ddq_j_des||^2
+    subject to  J dv = -dJ v                        (rigid contacts)
+                M dv + h = J' f + S' tau            (floating-base dynamics)
+                f = G lambda, lambda >= 0           (the predictor's 4-generator cones)
+                -tau_max <= tau <= tau_max
+                dv_min <= ddq_j <= dv_max           (from joint position and velocity limits)
+
+with ``ddc_des = -dc / dt_com`` (stop the CoM in one step of ``dt_com = 1 ms``,
+``w_com = 1e3``) and ``ddq_j_des = kp (q_j0 - q_j) - kd dq_j`` (``kp = 30``,
+``kd = 2 sqrt(kp)``). Two substitutions make it small: the torques are the
+actuated rows of the dynamics, ``tau = M_a dv + h_a - (J' G)_a lambda``, so
+only the 6 unactuated rows stay as equalities, and the CoM acceleration is
+Newton's law ``ddc = g + sum(f) / m`` (the base's translational rows, exactly).
+The unknowns are ``x = (dv, lambda / (m |g|))``.
+
+The three variants of Sec. V-A are one :class:`Variant` each: the standard
+controller, one whose CoM task also pulls the CoM back onto the line of its
+initial velocity, and one whose joint-acceleration bounds use a larger
+deceleration (``ddq_max = 30`` instead of 10 rad/s^2).
+
+The dynamics terms come from MJX's smooth pipeline (``kinematics``, ``com_pos``,
+``crb``, ``com_vel``, ``rne``): the mass matrix includes the joints' armature,
+``h`` is ``qfrc_bias`` (gravity, Coriolis, centrifugal), joint damping and
+MuJoCo's soft contacts play no part: the contacts are the controller's rigid ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Tuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from capjax import cones
+from capjax.balance import qp as qp_lib
+from capjax.types import make_contacts
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+  """One of the paper's three controllers (Sec. V-A); the first is Appendix D's.
+
+  Attributes:
+    name: label in reports.
+    ddq_max: deceleration [rad/s^2] that turns position bounds into acceleration bounds.
+    straight_line: also pull the CoM back onto the line of its initial velocity.
+  """
+
+  name: str = "standard"
+  ddq_max: float = 10.0
+  straight_line: bool = False
+
+  def params(self) -> "VariantParams":
+    """The variant as numbers, for one compiled controller that serves all variants."""
+    return VariantParams(ddq_max=jnp.asarray(self.ddq_max), line=jnp.asarray(float(self.straight_line)))
+
+
+class VariantParams(NamedTuple):
+  """A :class:`Variant` as arrays: ``ddq_max`` [rad/s^2] and ``line`` (1.0: straight-line CoM task)."""
+
+  ddq_max: jax.Array
+  line: jax.Array
+
+
+#: The paper's three controllers, tried in this order (the ground truth is the best of them).
+VARIANTS = (Variant("standard", 10.0, False), Variant("straight_line", 10.0, True),
+            Variant("large_deceleration", 30.0, False))
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+  """Task gains and weights of Appendix D (defaults are the paper's).
+
+  Attributes:
+    dt_com: the CoM task asks for zero CoM velocity after ``dt_com`` [s] (``k_d^com = 1 / dt_com``).
+    w_com: weight of the CoM task relative to the posture task.
+    kp: posture stiffness [1/s^2]; the damping is ``2 sqrt(kp)``.
+    kp_line: stiffness [1/s^2] pulling the CoM onto its initial line (straight-line variant).
+    kp_contact, kd_contact: drift correction of the rigid contacts [1/s^2, 1/s]:
+      ``J dv = -dJ v - kp (p - p0) - kd J v``; the paper's form is 0, 0; small
+      values keep the integration's drift from accumulating and change nothing else.
+    w_force: Tikhonov weight on the normalized generator coefficients; it makes
+      the QP strictly convex (a unique force distribution), as TSID solvers do.
+  """
+
+  dt_com: float = 1e-3
+  w_com: float = 1e3
+  kp: float = 30.0
+  kp_line: float = 100.0
+  kp_contact: float = 100.0
+  kd_contact: float = 20.0
+  w_force: float = 1e-6
+
+
+class Robot(NamedTuple):
+  """Static description of the robot and its contacts, for one scene (numpy, static under ``jit``).
+
+  Attributes:
+    contact_body: ``(K,)`` body id of each contact point.
+    contact_local: ``(K, 3)`` the point in its body's frame [m].
+    generators: ``(K, 4, 3)`` world cone generators (the predictor's, :func:`capjax.cones.generators`).
+    normals: ``(K, 3)`` world surface normals; mu: friction coefficient.
+    tau_max: ``(nu,)`` torque limits [Nm]; q_min, q_max: ``(nu,)`` joint ranges [rad];
+    dq_max: ``(nu,)`` joint velocity limits [rad/s].
+    mass: total mass [kg]; gravity: ``(3,)`` [m/s^2].
+    root: id of the free-floating base body.
+  """
+
+  contact_body: np.ndarray
+  contact_local: np.ndarray
+  generators: np.ndarray
+  normals: np.ndarray
+  mu: float
+  tau_max: np.ndarray
+  q_min: np.ndarray
+  q_max: np.ndarray
+  dq_max: np.ndarray
+  mass: float
+  gravity: np.ndarray
+  root: int
+
+
+def make_robot(model: mujoco.MjModel, contact_body, contact_local, normals, mu: float = 0.5) -> Robot:
+  """Builds a :class:`Robot` from a MuJoCo model with one free joint and one motor per hinge.
+
+  Args:
+    model: the scene's ``MjModel``.
+    contact_body: ``(K,)`` body ids; contact_local: ``(K, 3)`` points in body frames;
+    normals: ``(K, 3)`` world surface normals; mu: friction coefficient.
+  """
+  from capjax.mjx.scenes import joint_velocity_limits  # the robot's velocity limits live with the scenes
+  free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+  if len(free) != 1 or model.jnt_dofadr[free[0]] != 0:
+    raise ValueError("the robot needs exactly one free joint, first in qvel")
+  if model.nu != model.nv - 6:
+    raise ValueError(f"expected one actuator per hinge joint ({model.nv - 6}), got {model.nu}")
+  hinge = model.actuator_trnid[:, 0]
+  if not np.all(model.jnt_dofadr[hinge] == 6 + np.arange(model.nu)) or not np.allclose(model.actuator_gear[:, 0], 1):
+    raise ValueError("actuators must drive the hinges in dof order with gear 1")
+  normals = np.asarray(normals, float)
+  gen = np.asarray(cones.generators(make_contacts(jnp.asarray(np.asarray(contact_local, float)),
+                                                  jnp.asarray(normals), mu)))
+  lo, hi = model.actuator_forcerange[:, 0], model.actuator_forcerange[:, 1]
+  return Robot(contact_body=np.asarray(contact_body, np.int32), contact_local=np.asarray(contact_local, float),
+               generators=gen, normals=normals, mu=float(mu), tau_max=np.minimum(-lo, hi),
+               q_min=model.jnt_range[hinge, 0].copy(), q_max=model.jnt_range[hinge, 1].copy(),
+               dq_max=joint_velocity_limits(model), mass=float(np.sum(model.body_mass[1:])),
+               gravity=model.opt.gravity.copy(), root=int(model.jnt_bodyid[free[0]]))
+
+
+class Terms(NamedTuple):
+  """Dynamics terms at one state (one robot; batched under ``vmap``).
+
+  Attributes:
+    M: ``(nv, nv)`` mass matrix; h: ``(nv,)`` bias forces ``qfrc_bias``.
+    J: ``(3K, nv)`` contact-point Jacobian; dJv: ``(3K,)`` its drift ``dJ v``.
+    points: ``(K, 3)`` world contact points [m].
+    com, com_vel: ``(3,)`` centre of mass and its velocity.
+  """
+
+  M: jax.Array
+  h: jax.Array
+  J: jax.Array
+  dJv: jax.Array
+  points: jax.Array
+  com: jax.Array
+  com_vel: jax.Array
+
+
+def _quat_mul(a, b):
+  w1, v1, w2, v2 = a[0], a[1:], b[0], b[1:]
+  return jnp.concatenate([jnp.array([w1 * w2 - v1 @ v2]), w1 * v2 + w2 * v1 + jnp.cross(v1, v2)])
+
+
+def integrate_qpos(qpos, qvel, dt):
+  """``qpos`` advanced by ``qvel`` for ``dt`` (free joint first: world linear, local angular velocity)."""
+  w = qvel[3:6] * dt
+  angle = jnp.sqrt(w @ w + 1e-300)
+  half = 0.5 * angle
+  # sin(x) / x without a 0 / 0 at rest
+  s = jnp.where(angle > 1e-8, jnp.sin(half) / angle, 0.5 - angle * angle / 48.0)
+  quat = _quat_mul(qpos[3:7], jnp.concatenate([jnp.cos(half)[None], s * w]))
+  quat = quat / jnp.linalg.norm(quat)
+  return jnp.concatenate([qpos[:3] + dt * qvel[:3], quat, qpos[7:] + dt * qvel[6:]])
+
+
+def dynamics_terms(m: mjx.Model, template: mjx.Data, robot: Robot, qpos, qvel) -> Terms:
+  """:class:`Terms` at ``(qpos (nq,), qvel (nv,))`` from MJX's smooth pipeline."""
+  body = jnp.asarray(robot.contact_body)
+  local = jnp.asarray(robot.contact_local)
+
+  def kin(q):
+    d = mjx.kinematics(m, template.replace(qpos=q, qvel=qvel))
+    return d, d.xpos[body] + jnp.einsum("kij,kj->ki", d.xmat[body], local)
+
+  d, points = kin(qpos)
+  d = mjx.com_pos(m, d)
+  d = mjx.crb(m, d)
+  d = mjx.com_vel(m, d)
+  d = mjx.rne(m, d)
+  M = mjx.full_m(m, d)
+  J = jax.vmap(lambda p, b: mjx.jac(m, d, p, b)[0].T)(points, body).reshape(-1, m.nv)
+  # dJ v: the points' acceleration along the motion with zero joint acceleration,
+  # which is the curve q(e) = integrate(q, v, e) (constant v in MuJoCo's coordinates).
+  pos = lambda e: kin(integrate_qpos(qpos, qvel, e))[1]
+  vel = lambda e: jax.jvp(pos, (e,), (jnp.ones_like(e),))[1]
+  _, acc = jax.jvp(vel, (jnp.zeros((), qpos.dtype),), (jnp.ones((), qpos.dtype),))
+  com_vel = (M[:3] @ qvel) / robot.mass
+  return Terms(M=M, h=d.qfrc_bias, J=J, dJv=acc.reshape(-1), points=points, com=d.subtree_com[robot.root],
+               com_vel=com_vel)
+
+
+def acceleration_bounds(q, dq, robot: Robot, ddq_max: float, dt: float):
+  """Joint-acceleration bounds ``(lo, hi)`` that keep position and velocity limits reachable.
+
+  After one semi-implicit Euler step of ``dt`` the joint velocity must let the
+  joint stop before its position limit with deceleration ``ddq_max`` (eq. 15
+  one step ahead: ``dq' <= sqrt(2 ddq_max (q_max - q - dt dq'))``, solved for
+  ``dq'``) and stay within its velocity limit.
+  """
+  A = ddq_max
+
+  def top(x):
+    x = jnp.maximum(x, 0.0)
+    return -A * dt + jnp.sqrt(A * A * dt * dt + 2.0 * A * x)
+
+  v_hi = jnp.minimum(top(robot.q_max - q), robot.dq_max)
+  v_lo = jnp.maximum(-top(q - robot.q_min), -robot.dq_max)
+  return (v_lo - dq) / dt, (v_hi - dq) / dt
+
+
+class Reference(NamedTuple):
+  """Per-state targets fixed at the start of a trial.
+
+  Attributes:
+    q_posture: ``(nu,)`` the initial joint posture ``q_j0``.
+    points0: ``(K, 3)`` the initial contact points (the drift correction's anchors).
+    com0: ``(3,)`` initial CoM; line: ``(3,)`` unit direction of its initial velocity.
+  """
+
+  q_posture: jax.Array
+  points0: jax.Array
+  com0: jax.Array
+  line: jax.Array
+
+
+class Command(NamedTuple):
+  """One control step's output.
+
+  Attributes:
+    dv: ``(nv,)`` generalized acceleration; tau: ``(nu,)`` torques [Nm];
+    forces: ``(K, 3)`` contact forces [N]; solution: the :class:`capjax.balance.qp.QPSolution`.
+  """
+
+  dv: jax.Array
+  tau: jax.Array
+  forces: jax.Array
+  solution: qp_lib.QPSolution
+
+
+def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, gains: Gains, dt: float):
+  """The QP ``(P, q, A, l, u)`` of one control step (see the module docstring).
+
+  ``variant`` is a :class:`Variant` or its :meth:`Variant.params` (arrays: one
+  compiled program then serves every variant).
+  """
+  ddq_max, line = variant.params() if isinstance(variant, Variant) else variant
+  nv = terms.M.shape[0]
+  nu = nv - 6
+  K = robot.contact_body.shape[0]
+  mg = robot.mass * float(np.linalg.norm(robot.gravity))
+  G = jnp.asarray(robot.generators)  # (K, 4, 3)
+  # Contact forces f = mg * Gf @ lam, stacked (3K, 4K).
+  Gf = mg * jax.scipy.linalg.block_diag(*[G[k].T for k in range(K)])
+  JtG = terms.J.T @ Gf  # (nv, 4K)
+  nl = 4 * K
+  n = nv + nl
+  dt_ = terms.M.dtype
+  zeros = lambda *s: jnp.zeros(s, dt_)
+
+  # Cost: w_com ||Sf lam + g - ddc_des||^2 + ||dv_j - ddq_des||^2 + w_force ||lam||^2.
+  Sf = jnp.sum(Gf.reshape(K, 3, nl), axis=0) / robot.mass  # ddc = g + Sf lam
+  g = jnp.asarray(robot.gravity, dt_)
+  ddc_des = -terms.com_vel / gains.dt_com
+  off = terms.com - ref.com0
+  ddc_des = ddc_des - line * gains.kp_line * (off - (off @ ref.line) * ref.line)
+  kd = 2.0 * np.sqrt(gains.kp)
+  ddq_des = gains.kp * (ref.q_posture - qpos[7:]) - kd * qvel[6:]
+  P = zeros(n, n)
+  P = P.at[nv:, nv:].set(2.0 * gains.w_com * Sf.T @ Sf + 2.0 * gains.w_force * jnp.eye(nl, dtype=dt_))
+  P = P.at[6:nv, 6:nv].set(2.0 * jnp.eye(nu, dtype=dt_))
+  # The base's 6 accelerations only enter through the constraints: a tiny
+  # weight keeps P positive definite without changing the solution.
+  P = P.at[:6, :6].set(2e-8 * jnp.eye(6, dtype=dt_))
+  qv = zeros(n).at[nv:].set(2.0 * gains.w_com * Sf.T @ (g - ddc_des)).at[6:nv].set(-2.0 * ddq_des)
+
+  # Equalities: rigid contacts (3K rows) and the unactuated dynamics (6 rows).
+  drift = terms.points - ref.points0
+  rhs_c = -terms.dJv - gains.kp_contact * drift.reshape(-1) - gains.kd_contact * (terms.J @ qvel)
+  A_c = jnp.concatenate([terms.J, zeros(3 * K, nl)], 1)
+  A_b = jnp.concatenate([terms.M[:6], -JtG[:6]], 1)
+  rhs_b = -terms.h[:6]
+  # Inequalities: torques, generator coefficients, joint accelerations.
+  A_t = jnp.concatenate([terms.M[6:], -JtG[6:]], 1)
+  lo_q, hi_q = acceleration_bounds(qpos[7:], qvel[6:], robot, ddq_max, dt)
+  tau_max = jnp.asarray(robot.tau_max, dt_)
+  A_l = jnp.concatenate([zeros(nl, nv), jnp.eye(nl, dtype=dt_)], 1)
+  A_q = jnp.concatenate([zeros(nu, 6), jnp.eye(nu, dtype=dt_), zeros(nu, nl)], 1)
+  A = jnp.concatenate([A_c, A_b, A_t, A_l, A_q])
+  # A generator carries at most 20 m|g| (never active: the bound only keeps u finite).
+  l = jnp.concatenate([rhs_c, rhs_b, -tau_max - terms.h[6:], zeros(nl), lo_q])
+  u = jnp.concatenate([rhs_c, rhs_b, tau_max - terms.h[6:], zeros(nl) + 20.0, hi_q])
+  return P, qv, A, l, u
+
+
+def control(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant=VARIANTS[0],
+            gains: Gains = Gains(), dt: float = 1e-3, settings: qp_lib.QPSettings = qp_lib.QPSettings(),
+            warm: qp_lib.QPSolution = None) -> Command:
+  """Solves one control step's QP and returns the :class:`Command`."""
+  nv = terms.M.shape[0]
+  K = robot.contact_body.shape[0]
+  P, q, A, l, u = balance_qp(terms, qpos, qvel, ref, robot, variant, gains, dt)
+  sol = qp_lib.solve_qp(P, q, A, l, u, settings=settings, init=warm)
+  dv, lam = sol.x[:nv], sol.x[nv:]
+  mg = robot.mass * float(np.linalg.norm(robot.gravity))
+  forces = mg * jnp.einsum("kgi,kg->ki", jnp.asarray(robot.generators, dv.dtype), lam.reshape(K, 4))
+  tau = terms.M[6:] @ dv + terms.h[6:] - terms.J[:, 6:].T @ forces.reshape(-1)
+  return Command(dv=dv, tau=tau, forces=forces, solution=sol)
+
+
+def qp_problem_size(robot: Robot, nv: int) -> Tuple[int, int]:
+  """``(n, m)``: unknowns and constraint rows of the controller's QP."""
+  K = robot.contact_body.shape[0]
+  return nv + 4 * K, 3 * K + 6 + (nv - 6) + 4 * K + (nv - 6)

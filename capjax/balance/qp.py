@@ -1,0 +1,286 @@
+"""A dense QP solver with a fixed iteration cap: ADMM in the form of OSQP.
+
+Solves
+
+    minimize    1/2 x' P x + q' x
+    subject to  l <= A x <= u            (rows with l == u are equalities)
+
+for one small dense problem (``n`` a few dozen); ``jax.vmap`` it for a batch.
+The method is OSQP's (Stellato et al., *OSQP: an operator splitting solver
+for quadratic programs*, Math. Prog. Comp. 2020): Ruiz equilibration, the
+ADMM iteration on ``(x, z, y)`` with a per-row step ``rho`` (1e3 times larger
+on equality rows), over-relaxation ``alpha``, adaptive ``rho`` with a new
+Cholesky factorization at each check, and OSQP's certificates of primal
+infeasibility. Everything runs in a ``while_loop`` capped at ``max_steps``, so
+a batch under ``vmap`` costs at most that many iterations; failure is a value
+(:class:`QPStatus`), never an exception.
+
+Why our own and not a library: the controller needs a solver that runs
+batched under ``jit`` / ``vmap`` on GPU with a fixed cap, warm-starts from the
+previous control step, and reports infeasibility (the paper counts an
+infeasible QP as a fall). OSQP's reference implementation is C (no ``vmap``);
+``jaxopt`` (which had an OSQP port) is no longer maintained; ``qpax`` is an
+interior-point method without warm starts. ADMM also suits the problem: its
+one factorization per check serves many cheap iterations, and a warm start
+from the last control step converges in a few.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+
+class QPStatus(enum.IntEnum):
+  """Outcome of :func:`solve_qp`."""
+
+  #: Primal and dual residuals below ``eps_abs + eps_rel * scale`` (OSQP's test).
+  SOLVED = 0
+  #: A certificate ``dy`` with ``A' dy ~ 0`` and ``u' dy+ + l' dy- < 0`` was found.
+  PRIMAL_INFEASIBLE = 1
+  #: ``max_steps`` iterations without either; the iterate is returned anyway.
+  MAX_STEPS = 2
+
+
+class QPSolution(NamedTuple):
+  """What :func:`solve_qp` returns (for one problem; batched under ``vmap``).
+
+  Attributes:
+    x: ``(n,)`` the primal solution.
+    y: ``(m,)`` multipliers of ``l <= A x <= u`` (positive on active upper bounds).
+    z: ``(m,)`` the ADMM copy of ``A x`` projected on ``[l, u]``.
+    status: ``int32`` a :class:`QPStatus`.
+    iterations: ``int32`` ADMM iterations done.
+    primal_residual: ``||A x - z||_inf`` in the problem's units.
+    dual_residual: ``||P x + q + A' y||_inf`` in the problem's units.
+    rho: the step size at the end (a warm start can reuse it).
+    polished: bool, ``x`` and ``y`` come from the polish step (exact on the
+      guessed active set, and checked feasible and dual-consistent).
+  """
+
+  x: jax.Array
+  y: jax.Array
+  z: jax.Array
+  status: jax.Array
+  iterations: jax.Array
+  primal_residual: jax.Array
+  dual_residual: jax.Array
+  rho: jax.Array
+  polished: jax.Array
+
+
+class QPSettings(NamedTuple):
+  """Solver settings (static under ``jit``); OSQP's defaults except ``check_every``.
+
+  ``check_every`` iterations run between two checks of the termination tests
+  and of ``rho``'s adaptation; each check costs one Cholesky factorization.
+  ``polish``: after ADMM stops, solve the equality-constrained QP of the active
+  set its multipliers point to (OSQP Sec. 4), and keep that solution where it
+  is feasible and its multipliers have the right signs; ADMM alone is only
+  accurate to ``eps`` relative to the problem's scale, which matters when a
+  large weight (the controller's CoM task) pushes on active constraints.
+  Where the polish fails, ADMM goes on to a 10x smaller ``eps`` and polishes
+  again, up to ``polish_stages`` times (all within ``max_steps``).
+  """
+
+  max_steps: int = 4000
+  check_every: int = 25
+  eps_abs: float = 1e-5
+  eps_rel: float = 1e-5
+  eps_pinf: float = 1e-4
+  rho: float = 0.1
+  sigma: float = 1e-6
+  alpha: float = 1.6
+  ruiz_iterations: int = 10
+  equality_rho_factor: float = 1e3
+  adaptive_rho_tolerance: float = 5.0
+  polish: bool = True
+  polish_delta: float = 1e-9
+  polish_refine: int = 3
+  polish_stages: int = 3
+
+
+class _Scaled(NamedTuple):
+  P: jax.Array
+  q: jax.Array
+  A: jax.Array
+  l: jax.Array
+  u: jax.Array
+  D: jax.Array  # (n,) x = D x_scaled
+  E: jax.Array  # (m,) rows scaled by E
+  c: jax.Array  # cost scale
+
+
+def _ruiz(P, q, A, l, u, iterations):
+  """Ruiz equilibration of the KKT matrix ``[[P, A'], [A, 0]]`` (OSQP, Alg. 2)."""
+  n, m = P.shape[0], A.shape[0]
+  D, E, c = jnp.ones(n, P.dtype), jnp.ones(m, P.dtype), jnp.ones((), P.dtype)
+  guard = lambda v: jnp.where(v < 1e-4, 1.0, jnp.minimum(v, 1e4))
+  for _ in range(iterations):
+    Ps, As = c * D[:, None] * P * D[None, :], E[:, None] * A * D[None, :]
+    col = jnp.maximum(jnp.max(jnp.abs(Ps), 0), jnp.max(jnp.abs(As), 0))
+    row = jnp.max(jnp.abs(As), 1)
+    D = D / jnp.sqrt(guard(col))
+    E = E / jnp.sqrt(guard(row))
+    Ps, qs = c * D[:, None] * P * D[None, :], c * D * q
+    gamma = 1.0 / guard(jnp.maximum(jnp.mean(jnp.max(jnp.abs(Ps), 0)), jnp.max(jnp.abs(qs))))
+    c = c * gamma
+  return _Scaled(P=c * D[:, None] * P * D[None, :], q=c * D * q, A=E[:, None] * A * D[None, :], l=E * l, u=E * u,
+                 D=D, E=E, c=c)
+
+
+class _State(NamedTuple):
+  x: jax.Array
+  z: jax.Array
+  y: jax.Array
+  rho: jax.Array  # scalar base step
+  k: jax.Array
+  status: jax.Array
+  done: jax.Array
+  r_prim: jax.Array
+  r_dual: jax.Array
+
+
+def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Optional[QPSolution] = None) -> QPSolution:
+  """Solves one dense QP; see the module docstring. ``vmap`` for a batch.
+
+  Args:
+    P: ``(n, n)`` symmetric positive semidefinite cost matrix.
+    q: ``(n,)`` linear cost.
+    A: ``(m, n)`` constraint matrix.
+    l, u: ``(m,)`` bounds, finite (use a large number for "no bound"); ``l <= u``.
+    settings: :class:`QPSettings`.
+    init: a previous :class:`QPSolution` of a nearby problem (same shapes) to
+      warm-start from: its ``x``, ``y`` and ``rho``.
+
+  Returns:
+    :class:`QPSolution`, in the problem's (unscaled) units.
+  """
+  s = settings
+  dt = P.dtype
+  n, m = P.shape[0], A.shape[0]
+  S = _ruiz(P, q, A, l, u, s.ruiz_iterations)
+  is_eq = (u - l) <= 1e-9 * (1.0 + jnp.abs(u))
+  rho_w = jnp.where(is_eq, s.equality_rho_factor, 1.0)
+  if init is None:
+    x0, y0, rho0 = jnp.zeros(n, dt), jnp.zeros(m, dt), jnp.asarray(s.rho, dt)
+  else:
+    x0, y0, rho0 = init.x / S.D, init.y * S.c / S.E, jnp.asarray(init.rho, dt)
+  z0 = jnp.clip(S.A @ x0, S.l, S.u)
+  eye = jnp.eye(n, dtype=dt)
+
+  def residuals(x, z, y, eps=1.0):
+    # OSQP's termination test, in unscaled units.
+    Ax, Px, Aty = S.A @ x, S.P @ x, S.A.T @ y
+    r_prim = jnp.max(jnp.abs((Ax - z) / S.E))
+    r_dual = jnp.max(jnp.abs((Px + S.q + Aty) / S.D)) / S.c
+    scale_p = jnp.maximum(jnp.max(jnp.abs(Ax / S.E)), jnp.max(jnp.abs(z / S.E)))
+    scale_d = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(Px / S.D)), jnp.max(jnp.abs(Aty / S.D))),
+                          jnp.max(jnp.abs(S.q / S.D))) / S.c
+    ok = (r_prim <= eps * (s.eps_abs + s.eps_rel * scale_p)) & (r_dual <= eps * (s.eps_abs + s.eps_rel * scale_d))
+    return r_prim, r_dual, ok, scale_p, scale_d
+
+  def block(st: _State, eps) -> _State:
+    rho_v = st.rho * rho_w
+    K = S.P + s.sigma * eye + S.A.T @ (rho_v[:, None] * S.A)
+    L = jnp.linalg.cholesky(K)
+    solve = lambda b: jax.scipy.linalg.cho_solve((L, True), b)
+
+    def it(_, c):
+      x, z, y, y_prev = c
+      x_t = solve(s.sigma * x - S.q + S.A.T @ (rho_v * z - y))
+      z_t = S.A @ x_t
+      x_n = s.alpha * x_t + (1 - s.alpha) * x
+      z_r = s.alpha * z_t + (1 - s.alpha) * z
+      z_n = jnp.clip(z_r + y / rho_v, S.l, S.u)
+      y_n = y + rho_v * (z_r - z_n)
+      return x_n, z_n, y_n, y
+
+    x, z, y, y_prev = jax.lax.fori_loop(0, s.check_every, it, (st.x, st.z, st.y, st.y))
+    r_prim, r_dual, ok, scale_p, scale_d = residuals(x, z, y, eps)
+    # Primal infeasibility (OSQP Sec. 3.4), on the last change of y, unscaled.
+    dy = (y - y_prev) * S.E
+    ndy = jnp.max(jnp.abs(dy))
+    At_dy = jnp.max(jnp.abs((S.A.T @ (y - y_prev)) / S.D))
+    bound = jnp.sum(u * jnp.maximum(dy, 0.0) + l * jnp.minimum(dy, 0.0))
+    pinf = (ndy > 0) & (At_dy <= s.eps_pinf * ndy) & (bound <= -s.eps_pinf * ndy)
+    status = jnp.where(ok, QPStatus.SOLVED, jnp.where(pinf, QPStatus.PRIMAL_INFEASIBLE, QPStatus.MAX_STEPS))
+    # Adaptive rho (OSQP Sec. 5.2): balance the normalized residuals.
+    ratio = jnp.sqrt((r_prim / jnp.maximum(scale_p, 1e-12)) / jnp.maximum(r_dual / jnp.maximum(scale_d, 1e-12), 1e-12))
+    ratio = jnp.where(jnp.isfinite(ratio) & (ratio > 0), ratio, 1.0)
+    rho_new = jnp.clip(st.rho * ratio, 1e-6, 1e6)
+    change = (ratio > s.adaptive_rho_tolerance) | (ratio < 1.0 / s.adaptive_rho_tolerance)
+    return _State(x=x, z=z, y=y, rho=jnp.where(change, rho_new, st.rho), k=st.k + s.check_every,
+                  status=status.astype(jnp.int32), done=ok | pinf, r_prim=r_prim, r_dual=r_dual)
+
+  st0 = _State(x=x0, z=z0, y=y0, rho=rho0, k=jnp.zeros((), jnp.int32), status=jnp.int32(QPStatus.MAX_STEPS),
+               done=jnp.zeros((), bool), r_prim=jnp.full((), jnp.inf, dt), r_dual=jnp.full((), jnp.inf, dt))
+  polished = jnp.zeros((), bool)
+  x, y = x0, y0
+  # Without polish: one ADMM run to eps. With it: polish after each run, and
+  # where the guessed active set was wrong, go on with a 10x tighter eps.
+  for stage in range(s.polish_stages if s.polish else 1):
+    eps = 10.0 ** -stage
+    st = jax.lax.while_loop(lambda c: ~c.done & (c.k < s.max_steps), lambda c: block(c, eps), st0)
+    if not s.polish:
+      x, y, r_prim, r_dual = st.x, st.y, st.r_prim, st.r_dual
+      break
+    xp, yp, ok = _polish(S, is_eq, st.x, st.y, s)
+    ok = ok & ~polished & (st.status == QPStatus.SOLVED)
+    rp, rd, _, _, _ = residuals(xp, jnp.clip(S.A @ xp, S.l, S.u), yp)
+    first = stage == 0
+    x = jnp.where(ok, xp, st.x if first else jnp.where(polished, x, st.x))
+    y = jnp.where(ok, yp, st.y if first else jnp.where(polished, y, st.y))
+    r_prim = jnp.where(ok, rp, st.r_prim if first else jnp.where(polished, r_prim, st.r_prim))
+    r_dual = jnp.where(ok, rd, st.r_dual if first else jnp.where(polished, r_dual, st.r_dual))
+    status = st.status if first else jnp.where(polished, status, st.status)
+    polished = polished | ok
+    # The next stage runs only where ADMM converged but the polish failed.
+    st0 = st._replace(done=polished | (st.status == QPStatus.PRIMAL_INFEASIBLE))
+  st = st._replace(status=status if s.polish else st.status)
+  z = jnp.clip(S.A @ x, S.l, S.u)
+  return QPSolution(x=x * S.D, y=y * S.E / S.c, z=z / S.E, status=st.status, iterations=st.k,
+                    primal_residual=r_prim, dual_residual=r_dual, rho=st.rho, polished=polished)
+
+
+def _polish(S: _Scaled, is_eq, x, y, s: QPSettings):
+  """OSQP's polish, in the scaled problem: ``(x, y, ok)``.
+
+  Rows whose multiplier is clearly nonzero (or equalities) are taken as active
+  at the bound the sign names; the rest are dropped (their ``y`` is 0). The
+  regularized KKT system of that guess is solved with a few steps of
+  iterative refinement against the exact one; ``ok`` if the result is
+  feasible and its multipliers keep their signs.
+  """
+  n, m = S.P.shape[0], S.A.shape[0]
+  tol_y = 1e-7 * jnp.maximum(1.0, jnp.max(jnp.abs(y)))
+  hi = is_eq | (y > tol_y)
+  lo = ~is_eq & (y < -tol_y)
+  act = hi | lo
+  b = jnp.where(hi, S.u, S.l)
+  Am = S.A * act[:, None]
+  dt = S.P.dtype
+  d = s.polish_delta
+  # Inactive rows become y_i = 0 (identity rows), so the system keeps its shape.
+  K0 = jnp.block([[S.P, Am.T], [Am, -jnp.diag((~act).astype(dt))]])
+  Kd = K0 + jnp.diag(jnp.concatenate([jnp.full(n, d, dt), -d * act.astype(dt)]))
+  rhs = jnp.concatenate([-S.q, jnp.where(act, b, 0.0)])
+  lu = jax.scipy.linalg.lu_factor(Kd)
+  sol = jax.scipy.linalg.lu_solve(lu, rhs)
+  for _ in range(s.polish_refine):
+    sol = sol + jax.scipy.linalg.lu_solve(lu, rhs - K0 @ sol)
+  xp, yp = sol[:n], jnp.where(act, sol[n:], 0.0)
+  Ax = S.A @ xp
+  scale = 1.0 + jnp.max(jnp.abs(Ax))
+  feasible = jnp.all((Ax <= S.u + 1e-9 * scale) & (Ax >= S.l - 1e-9 * scale))
+  signs = jnp.all(jnp.where(is_eq, True, jnp.where(hi, yp >= -tol_y, jnp.where(lo, yp <= tol_y, True))))
+  finite = jnp.all(jnp.isfinite(sol))
+  return xp, yp, feasible & signs & finite
+
+
+def qp_cost(P, q, x):
+  """``1/2 x' P x + q' x``."""
+  return 0.5 * x @ (P @ x) + q @ x

@@ -1,0 +1,266 @@
+"""Trials of the balance controller: the ground truth of the paper's Sec. V-B.
+
+A trial starts from a pushed state ``(q, v)`` and runs the controller of
+:mod:`capjax.balance.controller` in closed loop on the rigid-contact dynamics it
+assumes: each step solves the QP, then integrates its accelerations by
+semi-implicit Euler (``v += dt dv``, ``q = integrate(q, v, dt)``), so the
+contacts hold exactly as long as the QP is feasible. A trial ends
+
+* ``RECOVERED`` once ``||v|| < 0.01`` (the paper's test);
+* ``INFEASIBLE`` when the QP has no solution (a fall, as in the paper);
+* ``SLIPPED`` when a contact point is more than 10 cm from where it started (a fall);
+* ``TIMEOUT`` at ``max_time`` without either (counted as a fall, reported apart).
+
+:func:`run_trials` advances a batch in jitted chunks of steps and, between
+chunks, drops the trials that have ended, so the cost follows the live ones.
+:func:`best_of_variants` is the paper's ground truth: a trial that the first
+controller fails is run again with the second, then the third.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from typing import Callable, NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from capjax.balance import controller as ctl
+from capjax.balance import qp as qp_lib
+
+
+class Outcome(enum.IntEnum):
+  """How a trial ended (0 while it runs)."""
+
+  RUNNING = 0
+  RECOVERED = 1
+  INFEASIBLE = 2
+  SLIPPED = 3
+  TIMEOUT = 4
+
+
+class Trial(NamedTuple):
+  """The carry of a batch of trials (leading axis: the trial).
+
+  Attributes:
+    qpos: ``(B, nq)``; qvel: ``(B, nv)`` the robot state.
+    ref: the :class:`capjax.balance.controller.Reference` of each trial.
+    warm: the last step's QP solution (the next step's warm start).
+    outcome: ``(B,)`` int32 :class:`Outcome`; time: ``(B,)`` time simulated [s].
+    steps: ``(B,)`` control steps done; unsolved: ``(B,)`` steps whose QP hit its cap.
+    qp_iterations: ``(B,)`` ADMM iterations summed over the steps.
+    max_drift: ``(B,)`` largest contact-point displacement so far [m].
+  """
+
+  qpos: jax.Array
+  qvel: jax.Array
+  ref: ctl.Reference
+  warm: qp_lib.QPSolution
+  outcome: jax.Array
+  time: jax.Array
+  steps: jax.Array
+  unsolved: jax.Array
+  qp_iterations: jax.Array
+  max_drift: jax.Array
+
+
+class Settings(NamedTuple):
+  """Trial settings (static).
+
+  Attributes:
+    dt: control and integration step [s] (the paper's 1 ms).
+    max_time: time cap [s]; recover_speed: ``||v||`` under which a trial has recovered;
+    slip: contact displacement [m] that counts as a fall; chunk: steps per jitted call.
+  """
+
+  dt: float = 1e-3
+  max_time: float = 3.0
+  recover_speed: float = 0.01
+  slip: float = 0.1
+  chunk: int = 250
+  qp: qp_lib.QPSettings = qp_lib.QPSettings(max_steps=500)
+  gains: ctl.Gains = ctl.Gains()
+
+
+def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, settings: Settings = Settings()) -> Trial:
+  """The :class:`Trial` carry at the pushed states ``qpos (B, nq)``, ``qvel (B, nv)``."""
+  terms = jax.vmap(lambda q, v: ctl.dynamics_terms(model, template, robot, q, v))(qpos, qvel)
+  speed = jnp.linalg.norm(terms.com_vel, axis=-1, keepdims=True)
+  line = jnp.where(speed > 1e-9, terms.com_vel / jnp.maximum(speed, 1e-9), 0.0)
+  ref = ctl.Reference(q_posture=qpos[:, 7:], points0=terms.points, com0=terms.com, line=line)
+  B = qpos.shape[0]
+  n, m = ctl.qp_problem_size(robot, model.nv)
+  dt_ = qpos.dtype
+  z = lambda *s: jnp.zeros((B,) + s, dt_)
+  i0 = jnp.zeros(B, jnp.int32)
+  warm = qp_lib.QPSolution(x=z(n), y=z(m), z=z(m), status=i0, iterations=i0, primal_residual=z(),
+                           dual_residual=z(), rho=z() + settings.qp.rho, polished=jnp.zeros(B, bool))
+  return Trial(qpos=qpos, qvel=qvel, ref=ref, warm=warm, outcome=i0, time=z(), steps=i0, unsolved=i0,
+               qp_iterations=i0, max_drift=z())
+
+
+def _step(model, template, robot, variant, settings: Settings, t: Trial) -> Trial:
+  """One control step of one trial (vmapped by the caller)."""
+  terms = ctl.dynamics_terms(model, template, robot, t.qpos, t.qvel)
+  cmd = ctl.control(terms, t.qpos, t.qvel, t.ref, robot, variant, settings.gains, settings.dt, settings.qp, t.warm)
+  sol = cmd.solution
+  infeasible = sol.status == qp_lib.QPStatus.PRIMAL_INFEASIBLE
+  qvel = t.qvel + settings.dt * cmd.dv
+  qpos = ctl.integrate_qpos(t.qpos, qvel, settings.dt)
+  drift = jnp.max(jnp.linalg.norm(terms.points - t.ref.points0, axis=-1))
+  max_drift = jnp.maximum(t.max_drift, drift)
+  time_ = t.time + settings.dt
+  outcome = jnp.select(
+      [infeasible, max_drift > settings.slip, jnp.linalg.norm(qvel) < settings.recover_speed,
+       time_ >= settings.max_time - 0.5 * settings.dt],
+      [Outcome.INFEASIBLE, Outcome.SLIPPED, Outcome.RECOVERED, Outcome.TIMEOUT], Outcome.RUNNING).astype(jnp.int32)
+  # An infeasible step changes nothing: the trial ends where the QP failed.
+  keep = lambda new, old: jnp.where(infeasible, old, new)
+  return t._replace(qpos=keep(qpos, t.qpos), qvel=keep(qvel, t.qvel), warm=sol, outcome=outcome, time=time_,
+                    steps=t.steps + 1, unsolved=t.unsolved + (sol.status == qp_lib.QPStatus.MAX_STEPS),
+                    qp_iterations=t.qp_iterations + sol.iterations, max_drift=max_drift)
+
+
+def make_advance(model: mjx.Model, robot: ctl.Robot, settings: Settings = Settings()):
+  """A jitted ``advance(trial, variant_params) -> trial`` running ``settings.chunk`` steps of every live trial.
+
+  ``variant_params`` is :meth:`capjax.balance.controller.Variant.params`: data,
+  so the three controllers share one compilation.
+  """
+  template = mjx.make_data(model)
+  body = jax.vmap(lambda t, p: _step(model, template, robot, p, settings, t), in_axes=(0, None))
+
+  def advance(trial: Trial, params: ctl.VariantParams) -> Trial:
+    def one(_, t):
+      new = body(t, params)
+      live = t.outcome == Outcome.RUNNING
+      return jax.tree_util.tree_map(lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b),
+                                    new, t)
+    return jax.lax.fori_loop(0, settings.chunk, one, trial)
+
+  return jax.jit(advance)
+
+
+class Trials(NamedTuple):
+  """Per-trial results of :func:`run_trials` (numpy, in the input order).
+
+  Attributes:
+    outcome: ``(B,)`` :class:`Outcome`; time: ``(B,)`` when it ended [s];
+    steps, unsolved, qp_iterations, max_drift: as in :class:`Trial`;
+    seconds: wall time of the whole batch [s]; variant: its name.
+  """
+
+  outcome: np.ndarray
+  time: np.ndarray
+  steps: np.ndarray
+  unsolved: np.ndarray
+  qp_iterations: np.ndarray
+  max_drift: np.ndarray
+  seconds: float
+  variant: str
+
+
+_ADVANCE_CACHE = {}
+
+
+def _advance_for(model: mujoco.MjModel, robot: ctl.Robot, settings: Settings):
+  # One jitted program per (model, contacts, settings), reused by every variant and batch.
+  key = (id(model), robot.contact_body.tobytes(), robot.contact_local.tobytes(), robot.normals.tobytes(), settings)
+  if key not in _ADVANCE_CACHE:
+    _ADVANCE_CACHE.clear()
+    mx = mjx.put_model(model)
+    template = mjx.make_data(mx)
+    start_fn = jax.jit(lambda q, v: start(mx, template, robot, q, v, settings))
+    _ADVANCE_CACHE[key] = (model, make_advance(mx, robot, settings), start_fn)
+  return _ADVANCE_CACHE[key][1:]
+
+
+def _bucket(n: int, smallest: int = 8) -> int:
+  # Batches are padded to 2^k or 3 * 2^(k-1), so a shrinking batch compiles
+  # few shapes and wastes at most a third of a batch.
+  p = 1 << max(0, math.ceil(math.log2(max(n, 1))))
+  return max(smallest, 3 * p // 4 if 3 * p // 4 >= n else p)
+
+
+def run_trials(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
+               variant: ctl.Variant = ctl.VARIANTS[0], settings: Settings = Settings(),
+               progress: Optional[Callable[[str], None]] = None, dtype=None) -> Trials:
+  """Runs one controller variant from every state ``qpos (B, nq)``, ``qvel (B, nv)`` to its end.
+
+  Between chunks of ``settings.chunk`` steps the ended trials leave the batch
+  (the batch is padded to a power of two, so few shapes compile).
+  """
+  t0 = time.perf_counter()
+  dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+  advance, start_fn = _advance_for(model, robot, settings)
+  B = qpos.shape[0]
+  out = {k: np.zeros(B, dt) for k, dt in (("outcome", np.int32), ("time", float), ("steps", np.int32),
+                                          ("unsolved", np.int32), ("qp_iterations", np.int64),
+                                          ("max_drift", float))}
+  if B == 0:
+    return Trials(**out, seconds=0.0, variant=variant.name)
+  idx = np.arange(B)
+  size = _bucket(B)
+  pad = lambda x: np.concatenate([x, np.repeat(x[-1:], size - x.shape[0], 0)])
+  trial = start_fn(jnp.asarray(pad(qpos), dtype), jnp.asarray(pad(qvel), dtype))
+  params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), variant.params())
+  while idx.size:
+    trial = advance(trial, params)
+    oc = np.asarray(trial.outcome)[:idx.size]
+    ended = oc != Outcome.RUNNING
+    host = jax.tree_util.tree_map(np.asarray, trial)
+    for k in out:
+      out[k][idx[ended]] = getattr(host, k)[:idx.size][ended]
+    if progress:
+      progress(f"{variant.name}: {int(np.sum(out['outcome'] != 0))}/{B} ended, "
+               f"t = {float(host.time[:idx.size].max()):.2f} s, {time.perf_counter() - t0:.0f} s wall")
+    keep = np.nonzero(~ended)[0]
+    idx = idx[keep]
+    if not idx.size:
+      break
+    new_size = _bucket(idx.size)
+    sel = np.concatenate([keep, np.repeat(keep[-1:], new_size - keep.size)])
+    trial = jax.tree_util.tree_map(lambda x: x[sel], trial)
+  return Trials(**out, seconds=time.perf_counter() - t0, variant=variant.name)
+
+
+class GroundTruth(NamedTuple):
+  """The paper's ground truth: the best of the controller variants.
+
+  Attributes:
+    fell: ``(B,)`` bool, no variant recovered.
+    outcome: ``(B,)`` the :class:`Outcome` of the last variant run on each trial.
+    solved_by: ``(B,)`` index of the variant that recovered (-1: none).
+    per_variant: the :class:`Trials` of each variant, run on the trials all earlier ones failed.
+  """
+
+  fell: np.ndarray
+  outcome: np.ndarray
+  solved_by: np.ndarray
+  per_variant: tuple
+
+
+def best_of_variants(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
+                     variants: Sequence[ctl.Variant] = ctl.VARIANTS, settings: Settings = Settings(),
+                     progress=None, dtype=None) -> GroundTruth:
+  """Runs ``variants`` in turn, each on the trials that every earlier one failed (Sec. V-A)."""
+  B = qpos.shape[0]
+  outcome = np.zeros(B, np.int32)
+  solved_by = np.full(B, -1, np.int32)
+  todo = np.arange(B)
+  runs = []
+  for i, variant in enumerate(variants):
+    r = run_trials(model, robot, qpos[todo], qvel[todo], variant, settings, progress, dtype)
+    runs.append((todo, r))
+    outcome[todo] = r.outcome
+    ok = r.outcome == Outcome.RECOVERED
+    solved_by[todo[ok]] = i
+    todo = todo[~ok]
+    if not todo.size:
+      break
+  return GroundTruth(fell=solved_by < 0, outcome=outcome, solved_by=solved_by, per_variant=tuple(runs))

@@ -1,0 +1,76 @@
+"""Throughput of the balance controller's closed loop (QP + rigid-contact step), per batch size.
+
+  python scripts/balance_throughput.py --scene flat --batches 256 1024 4096 --steps 100
+
+Samples pushed states (``capjax.balance.sampling``), compiles one chunk of
+``--steps`` control steps, then times a second chunk; prints trial-steps/s and
+the mean ADMM iterations per step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from _common import machine  # noqa: E402
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  p.add_argument("--scene", default="flat")
+  p.add_argument("--batches", type=int, nargs="+", default=[64])
+  p.add_argument("--steps", type=int, default=50)
+  p.add_argument("--float32", action="store_true")
+  p.add_argument("--workers", type=int, default=None)
+  args = p.parse_args(argv)
+  import jax
+  if not args.float32:
+    jax.config.update("jax_enable_x64", True)
+  import jax.numpy as jnp
+  from mujoco import mjx
+
+  from capjax.balance import experiment as ex
+  from capjax.balance import sampling
+  from capjax.balance import simulate as sim
+  from capjax.balance.controller import VARIANTS
+  from capjax.mjx.scenes import load_scene
+
+  print(machine(), flush=True)
+  model = load_scene(args.scene)
+  robot = ex.robot_for(model, args.scene)
+  t0 = time.perf_counter()
+  states = sampling.sample_initial_states(args.scene, max(args.batches), seed=0, workers=args.workers)
+  print(f"sampled {states.qpos.shape[0]} states in {time.perf_counter() - t0:.1f} s", flush=True)
+  mx = mjx.put_model(model)
+  q_dtype = dtype = jnp.float32 if args.float32 else jnp.float64
+  settings = sim.Settings(chunk=args.steps)
+  advance = sim.make_advance(mx, robot, settings)
+  params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, q_dtype), VARIANTS[0].params())
+  template = mjx.make_data(mx)
+  for b in args.batches:
+    q = jnp.asarray(states.qpos[:b], dtype)
+    v = jnp.asarray(states.qvel[:b], dtype)
+    trial = jax.jit(lambda q, v: sim.start(mx, template, robot, q, v, settings))(q, v)
+    t0 = time.perf_counter()
+    trial = jax.block_until_ready(advance(trial, params))
+    t_compile = time.perf_counter() - t0
+    it0 = np.asarray(trial.qp_iterations).sum()
+    t0 = time.perf_counter()
+    trial = jax.block_until_ready(advance(trial, params))
+    dt = time.perf_counter() - t0
+    iters = (np.asarray(trial.qp_iterations).sum() - it0) / (b * args.steps)
+    live = int(np.sum(np.asarray(trial.outcome) == 0))
+    print(f"batch {b}: {b * args.steps / dt:.3g} trial-steps/s ({dt:.2f} s for {args.steps} steps; first chunk "
+          f"with compile {t_compile:.1f} s), {iters:.1f} ADMM iterations/step, {live} still running", flush=True)
+
+
+if __name__ == "__main__":
+  main()

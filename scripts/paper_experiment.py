@@ -1,0 +1,160 @@
+"""The paper's experiment (Sec. V, Fig. 4) on the built-in humanoid: ROC curves for 2, 3 and 4 contacts.
+
+For each setting: sample pushed initial states (Sec. V-B; or load them),
+label them with capjax and the two capture-point margins, run the balance
+controller (best of its three variants) for the ground truth, and write one
+ROC PNG per setting, a JSON summary and the per-state arrays under ``--out``;
+``--docs`` also rewrites the paper-experiment section of ``docs/results.md``.
+
+  python scripts/paper_experiment.py --n 64 --max-time 1.0            # small, CPU
+  python scripts/paper_experiment.py --n 10000 --docs                  # full, GPU
+
+States are sampled on the host with a process pool (``--workers``); on the
+GPU machine they can be sampled beforehand and passed with ``--states DIR``
+(files ``initial_<scene>.npz`` from ``python -m capjax.balance.sampling``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from _common import machine  # noqa: E402
+
+START, END = "<!-- paper-experiment:start -->", "<!-- paper-experiment:end -->"
+
+#: What the paper reports (Sec. V-C, VI; Fig. 4 is read off qualitatively).
+PAPER = {
+    "2_coplanar": "all three margins good and about equal; capjax slightly better",
+    "2_non_coplanar": "capjax clearly best; CP support polygon better than CP convex hull; "
+                      "about 90% detection at 8% false alarm for capjax with 2 contacts (Sec. VI)",
+    "3_contacts": "CP convex hull very poor; capjax better than CP support polygon",
+    "4_contacts": "CP convex hull very poor; capjax better than CP support polygon; capjax worse than with 2-3 contacts",
+}
+
+
+def parse(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  p.add_argument("--settings", nargs="*", default=None, help="subset of 2_coplanar 2_non_coplanar 3_contacts 4_contacts")
+  p.add_argument("--n", type=int, default=64, help="states per setting")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--states", type=Path, default=None, help="directory of initial_<scene>.npz to load")
+  p.add_argument("--out", type=Path, default=ROOT / "out" / "paper")
+  p.add_argument("--docs", action="store_true", help="rewrite the section of docs/results.md and docs/figures/")
+  p.add_argument("--max-time", type=float, default=3.0, help="trial time cap [s]")
+  p.add_argument("--dt", type=float, default=1e-3, help="control step [s]")
+  p.add_argument("--chunk", type=int, default=250, help="control steps per device call")
+  p.add_argument("--variants", type=int, default=3, help="how many of the 3 controller variants to try")
+  p.add_argument("--qp-max-steps", type=int, default=200,
+                 help="ADMM iteration cap per control step (the next step warm-starts where it stopped)")
+  p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+  p.add_argument("--workers", type=int, default=None, help="sampling processes")
+  p.add_argument("--n-sub", type=int, default=10, help="independent sub-samples for the AUC spread")
+  p.add_argument("--deadline", type=float, default=None,
+                 help="seconds after which no further setting is started (the report covers those done)")
+  return p.parse_args(argv)
+
+
+def fmt_pct(x):
+  return f"{100 * x:.1f}%"
+
+
+def report(summaries, args, seconds, command) -> str:
+  lines = [START, "", "## The paper's experiment: ROC curves for 2, 3 and 4 contacts (Sec. V, Fig. 4)", ""]
+  lines += [f"Run: `{command}` on {machine()}, {seconds / 60:.1f} min in all.",
+            "States per setting are pushed random configurations (Sec. V-B, `capjax.balance.sampling`); the ground",
+            "truth is the best of the three balance controllers of App. D / Sec. V-A (`capjax.balance`): a fall is an",
+            f"infeasible QP, a contact point 10 cm off, or no recovery (`||v|| < 0.01`) within {args.max_time:g} s.",
+            "AUCs are with falls as positives; rates are at margin 0 (the paper's stars); the spread is the range",
+            f"of AUCs over {args.n_sub} disjoint sub-samples (App. E).", ""]
+  lines += ["| setting | states | falls | margin | AUC | AUC spread (sub-samples) | detection at 0 | false alarm at 0 |",
+            "|---|---|---|---|---|---|---|---|"]
+  for s in summaries:
+    for k, p in s["predictors"].items():
+      sub = p["auc_subsamples"]
+      spread = f"{min(sub):.3f}-{max(sub):.3f} (n={p['subsample_size']})" if sub else "-"
+      lines.append(f"| {s['setting']} | {s['states']} | {s['falls']} | {k} | {p['auc']:.3f} | {spread} | "
+                   f"{fmt_pct(p['detection_at_0'])} | {fmt_pct(p['false_alarm_at_0'])} |")
+  lines += ["", "Ground truth per setting (outcome of the last controller tried; recoveries per variant):", ""]
+  for s in summaries:
+    runs = "; ".join(f"{v['variant']}: {v['trials']} trials, {v['seconds']:.0f} s, "
+                     f"{v['mean_qp_iterations']:.0f} ADMM iterations/step, {v['qp_unsolved_steps']} capped QPs"
+                     for v in s["variant_runs"])
+    lines.append(f"- **{s['setting']}** ({s['scene']}): {s['outcomes']}; recovered by {s['recovered_by_variant']}. "
+                 f"{runs}. Labelling {s['seconds_predict']:.1f} s.")
+  lines += ["", "What the paper found, per setting:", ""]
+  for s in summaries:
+    lines.append(f"- {s['setting']}: {PAPER[s['setting']]}. Figure: `figures/paper_roc_{s['setting']}.png`.")
+  lines += ["", END]
+  return "\n".join(lines)
+
+
+def main(argv=None):
+  args = parse(argv)
+  import jax
+  if not args.float32:
+    jax.config.update("jax_enable_x64", True)
+  from capjax.balance import experiment as ex
+  from capjax.balance import sampling
+  from capjax.balance import simulate as sim
+  from capjax.balance.controller import VARIANTS
+
+  settings = args.settings or list(ex.SETTINGS)
+  from capjax.balance.qp import QPSettings
+  sim_settings = sim.Settings(dt=args.dt, max_time=args.max_time, chunk=args.chunk,
+                              qp=QPSettings(max_steps=args.qp_max_steps))
+  args.out.mkdir(parents=True, exist_ok=True)
+  t_all = time.perf_counter()
+  summaries = []
+  for setting in settings:
+    if args.deadline is not None and time.perf_counter() - t_all > args.deadline:
+      print(f"[{setting}] skipped: past the deadline of {args.deadline:g} s", flush=True)
+      continue
+    scene = ex.SETTINGS[setting]
+    path = args.states / f"initial_{scene}.npz" if args.states else None
+    t0 = time.perf_counter()
+    if path and path.exists():
+      states = sampling.load_initial_states(path)
+      states = type(states)(**{k: (v[:args.n] if isinstance(v, np.ndarray) and v.ndim else v)
+                               for k, v in states._asdict().items()})
+    else:
+      states = sampling.sample_initial_states(scene, args.n, seed=args.seed, workers=args.workers)
+    print(f"[{setting}] {states.qpos.shape[0]} states in {time.perf_counter() - t0:.1f} s", flush=True)
+    r = ex.run_setting(setting, states, sim_settings, VARIANTS[:args.variants],
+                       progress=lambda msg: print(f"[{setting}] {msg}", flush=True))
+    ex.save_result(r, args.out / f"{setting}.npz")
+    s = ex.summarize(r, args.n_sub)
+    summaries.append(s)
+    fig = ex.plot_setting(r, args.out / f"paper_roc_{setting}.png", args.n_sub)
+    if args.docs:
+      ex.plot_setting(r, ROOT / "docs" / "figures" / f"paper_roc_{setting}.png", args.n_sub)
+    print(json.dumps({k: v for k, v in s.items() if k != "variant_runs"}, indent=1), flush=True)
+    (args.out / "summary.json").write_text(json.dumps(summaries, indent=1))
+  seconds = time.perf_counter() - t_all
+  command = "python scripts/paper_experiment.py " + " ".join(sys.argv[1:] if argv is None else argv)
+  text = report(summaries, args, seconds, command)
+  (args.out / "summary.json").write_text(json.dumps(summaries, indent=1))
+  (args.out / "report.md").write_text(text + "\n")
+  if args.docs:
+    doc = ROOT / "docs" / "results.md"
+    old = doc.read_text() if doc.exists() else ""
+    if START in old:
+      new = re.sub(re.escape(START) + ".*?" + re.escape(END), lambda _: text, old, flags=re.S)
+    else:
+      new = old.rstrip() + "\n\n" + text + "\n"
+    doc.write_text(new)
+  print(text)
+
+
+if __name__ == "__main__":
+  main()

@@ -1,0 +1,177 @@
+"""The balance controller (App. D): dynamics terms vs MuJoCo's C API, its QP vs Clarabel, short trials."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+import scipy.linalg
+from mujoco import mjx
+
+from capjax.balance import controller as ctl
+from capjax.balance import qp as qp_lib
+from capjax.balance import simulate as sim
+from capjax.mjx.scenes import load_scene
+
+pytest.importorskip("clarabel")
+from capjax.reference.qp import reference_qp  # noqa: E402
+
+CORNERS = np.array([[sx * 0.1, sy * 0.07, -0.105] for sx in (1, -1) for sy in (1, -1)])
+
+
+@pytest.fixture(scope="module")
+def flat():
+  m = load_scene("flat")
+  bodies = [m.body("r_foot").id] * 4 + [m.body("l_foot").id] * 4
+  robot = ctl.make_robot(m, bodies, np.concatenate([CORNERS, CORNERS]), np.tile([0.0, 0.0, 1.0], (8, 1)))
+  mx = mjx.put_model(m)
+  d = mujoco.MjData(m)
+  mujoco.mj_resetDataKeyframe(m, d, 0)
+  terms = jax.jit(jax.vmap(lambda q, v: ctl.dynamics_terms(mx, mjx.make_data(mx), robot, q, v)))
+  return m, mx, robot, d.qpos.copy(), terms
+
+
+def _states(m, q0, terms, n, seed, posture=0.05, speed=1.0):
+  """Random states near the keyframe: joints perturbed, velocities with the contact points at rest."""
+  rng = np.random.default_rng(seed)
+  Q = np.repeat(q0[None], n, 0)
+  Q[:, 7:] += rng.uniform(-posture, posture, (n, m.nv - 6))
+  Q[:, 7:] = np.clip(Q[:, 7:], m.jnt_range[1:, 0] + 0.05, m.jnt_range[1:, 1] - 0.05)
+  J = np.asarray(terms(jnp.asarray(Q), jnp.zeros((n, m.nv))).J)
+  V = []
+  for i in range(n):
+    N = scipy.linalg.null_space(J[i])
+    V.append(N @ rng.normal(size=N.shape[1]))
+  V = np.stack(V)
+  V *= speed * rng.uniform(0.1, 1.0, (n, 1)) / np.linalg.norm(V, axis=1, keepdims=True)
+  return Q, V
+
+
+def test_dynamics_terms_match_mujoco(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 6, seed=0)
+  T = terms(jnp.asarray(Q), jnp.asarray(V))
+  d = mujoco.MjData(m)
+  for i in range(Q.shape[0]):
+    d.qpos[:], d.qvel[:] = Q[i], V[i]
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    np.testing.assert_allclose(np.asarray(T.M[i]), M, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(T.h[i]), d.qfrc_bias, atol=1e-8)
+    for k, (b, p) in enumerate(zip(robot.contact_body, np.asarray(T.points[i]))):
+      jp = np.zeros((3, m.nv))
+      mujoco.mj_jac(m, d, jp, None, p, int(b))
+      np.testing.assert_allclose(np.asarray(T.J[i, 3 * k:3 * k + 3]), jp, atol=1e-9)
+      np.testing.assert_allclose(p, d.xpos[b] + d.xmat[b].reshape(3, 3) @ robot.contact_local[k], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(T.com[i]), d.subtree_com[robot.root], atol=1e-12)
+    # dJ v against a central difference of J v along the zero-acceleration motion
+    eps = 1e-6
+    jv = []
+    for e in (eps, -eps):
+      q = Q[i].copy()
+      mujoco.mj_integratePos(m, q, V[i], e)
+      jv.append(np.asarray(terms(jnp.asarray(q[None]), jnp.asarray(V[i][None])).J[0]) @ V[i])
+    np.testing.assert_allclose(np.asarray(T.dJv[i]), (jv[0] - jv[1]) / (2 * eps), atol=1e-6)
+    # the CoM velocity is the base rows' momentum over the mass; check it by a difference of the CoM
+    q = Q[i].copy()
+    mujoco.mj_integratePos(m, q, V[i], eps)
+    d2 = mujoco.MjData(m)
+    d2.qpos[:] = q
+    mujoco.mj_forward(m, d2)
+    np.testing.assert_allclose(np.asarray(T.com_vel[i]), (d2.subtree_com[robot.root] - d.subtree_com[robot.root]) / eps,
+                               atol=1e-5)
+
+
+def test_integrate_qpos_matches_mujoco(flat):
+  m, _, _, q0, _ = flat
+  rng = np.random.default_rng(1)
+  for _ in range(5):
+    v = rng.normal(size=m.nv)
+    dt = rng.uniform(1e-4, 0.05)
+    q = q0.copy()
+    mujoco.mj_integratePos(m, q, v, dt)
+    np.testing.assert_allclose(np.asarray(ctl.integrate_qpos(jnp.asarray(q0), jnp.asarray(v), dt)), q, atol=1e-12)
+
+
+def test_acceleration_bounds_keep_joints_viable(flat):
+  _, _, robot, _, _ = flat
+  rng = np.random.default_rng(2)
+  n = 2000
+  q = rng.uniform(robot.q_min, robot.q_max, (n, robot.q_min.size))
+  dq = rng.uniform(-1, 1, q.shape) * robot.dq_max
+  dt = 1e-3
+  lo, hi = map(np.asarray, ctl.acceleration_bounds(jnp.asarray(q), jnp.asarray(dq), robot, 10.0, dt))
+  assert np.all(lo <= hi + 1e-9)
+  for a in (lo, hi):
+    v1 = dq + dt * a
+    q1 = q + dt * v1
+    assert np.all(np.abs(v1) <= robot.dq_max + 1e-9)
+    # after the step the joint can still stop inside its range with 10 rad/s^2 (where it could before)
+    ok = (dq <= np.sqrt(2 * 10 * (robot.q_max - q))) & (dq >= -np.sqrt(2 * 10 * (q - robot.q_min)))
+    assert np.all((v1 <= np.sqrt(2 * 10 * np.maximum(robot.q_max - q1, 0)) + 1e-9)[ok])
+    assert np.all((v1 >= -np.sqrt(2 * 10 * np.maximum(q1 - robot.q_min, 0)) - 1e-9)[ok])
+
+
+def test_controller_qp_matches_clarabel(flat):
+  m, mx, robot, q0, terms = flat
+  n = 24
+  Q, V = _states(m, q0, terms, n, seed=3, speed=2.0)
+  T = terms(jnp.asarray(Q), jnp.asarray(V))
+  ref = ctl.Reference(q_posture=jnp.asarray(Q[:, 7:] + 0.05), points0=T.points, com0=T.com,
+                      line=jnp.tile(jnp.array([1.0, 0.0, 0.0]), (n, 1)))
+  variants = [ctl.VARIANTS[i % 3] for i in range(n)]
+  for variant in ctl.VARIANTS:
+    idx = [i for i in range(n) if variants[i] == variant]
+    take = lambda x: jax.tree_util.tree_map(lambda a: a[jnp.asarray(idx)], x)
+    build = jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, variant, ctl.Gains(), 1e-3))
+    P, q, A, l, u = build(take(T), jnp.asarray(Q[idx]), jnp.asarray(V[idx]), take(ref))
+    sol = jax.vmap(lambda *a: qp_lib.solve_qp(*a))(P, q, A, l, u)
+    assert np.all(np.asarray(sol.status) == qp_lib.QPStatus.SOLVED)
+    for j in range(len(idx)):
+      args = [np.asarray(x[j]) for x in (P, q, A, l, u)]
+      r = reference_qp(*args)
+      assert r.status == "solved"
+      x = np.asarray(sol.x[j])
+      cost = 0.5 * x @ args[0] @ x + args[1] @ x
+      # The cost's constant part (w_com |g - ddc_des|^2 ...) is dropped: compare on a shifted scale.
+      assert abs(cost - r.cost) <= 1e-4 * (1.0 + abs(r.cost)), (variant.name, cost, r.cost)
+      Ax = args[2] @ x
+      viol = np.maximum(np.maximum(Ax - args[4], args[3] - Ax), 0.0)
+      assert viol.max() <= 2e-5 * (1.0 + np.abs(Ax).max()), (variant.name, viol.max())
+      # the accelerations agree where the problem is well posed (joint rows, base rows)
+      np.testing.assert_allclose(x[:m.nv], r.x[:m.nv], atol=5e-3 * (1 + np.abs(r.x[:m.nv]).max()))
+
+
+def test_command_satisfies_the_dynamics(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 4, seed=4)
+  T = terms(jnp.asarray(Q), jnp.asarray(V))
+  ref = ctl.Reference(q_posture=jnp.asarray(Q[:, 7:]), points0=T.points, com0=T.com,
+                      line=jnp.tile(jnp.array([1.0, 0.0, 0.0]), (4, 1)))
+  cmd = jax.vmap(lambda t, q, v, r: ctl.control(t, q, v, r, robot))(T, jnp.asarray(Q), jnp.asarray(V), ref)
+  for i in range(4):
+    f = np.asarray(cmd.forces[i]).reshape(-1)
+    tau = np.asarray(cmd.tau[i])
+    lhs = np.asarray(T.M[i]) @ np.asarray(cmd.dv[i]) + np.asarray(T.h[i])
+    rhs = np.asarray(T.J[i]).T @ f + np.concatenate([np.zeros(6), tau])
+    np.testing.assert_allclose(lhs, rhs, atol=1e-2)
+    assert np.all(np.abs(tau) <= robot.tau_max + 1e-2)
+    # forces inside the friction cones (the pyramid inscribed in mu = 0.5)
+    F = np.asarray(cmd.forces[i])
+    fn = F[:, 2]
+    assert np.all(fn >= -1e-6) and np.all(np.abs(F[:, :2]).max(1) <= robot.mu / np.sqrt(2) * fn + 1e-3)
+
+
+def test_small_push_recovers_and_a_weak_robot_falls(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 2, seed=5, speed=0.2)
+  r = sim.run_trials(m, robot, Q, V, settings=sim.Settings(max_time=1.5, chunk=100))
+  assert list(r.outcome) == [sim.Outcome.RECOVERED] * 2, r
+  assert np.all(r.max_drift < 1e-3)
+  # With 1% of its torque and its joints held still (velocity limits near 0,
+  # so are the acceleration bounds) the robot cannot hold its own weight: the
+  # QP is infeasible within a few steps. (With free joints it would just collapse, feasibly.)
+  weak = robot._replace(tau_max=0.01 * robot.tau_max, dq_max=1e-3 * robot.dq_max)
+  r = sim.run_trials(m, weak, Q, 0.0 * V, settings=sim.Settings(max_time=0.2, chunk=50))
+  assert list(r.outcome) == [sim.Outcome.INFEASIBLE] * 2 and np.all(r.steps <= 5), r

@@ -1,0 +1,78 @@
+"""The fixed-cap ADMM QP solver against Clarabel (float64 interior point) on random instances."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from capjax.balance.qp import QPSettings, QPStatus, qp_cost, solve_qp
+from capjax.reference.qp import reference_qp
+
+pytest.importorskip("clarabel")
+
+solve_batch = jax.jit(jax.vmap(lambda P, q, A, l, u: solve_qp(P, q, A, l, u)))
+
+
+def _random_qp(rng, n, meq, mineq, rank=None):
+  F = rng.normal(size=(n, rank or n // 2))
+  P = F @ F.T + 1e-3 * np.eye(n)
+  q = rng.normal(size=n)
+  A = rng.normal(size=(meq + mineq, n)) * rng.uniform(0.1, 10.0, (meq + mineq, 1))  # rows of mixed scale
+  b = A @ rng.normal(size=n)
+  lo = b[meq:] - rng.uniform(0.0, 1.0, mineq)
+  hi = b[meq:] + rng.uniform(0.0, 1.0, mineq)
+  return P, q, A, np.concatenate([b[:meq], lo]), np.concatenate([b[:meq], hi])
+
+
+def _violation(A, l, u, x, eps=QPSettings().eps_abs):
+  """Bound violation over the solver's own tolerance, ``eps_abs + eps_rel * max|Ax|`` (OSQP's test)."""
+  Ax = A @ x
+  return np.max(np.maximum(np.maximum(Ax - u, l - Ax), 0.0)) / (eps + eps * np.abs(Ax).max())
+
+
+def test_random_feasible_qps_match_clarabel():
+  rng = np.random.default_rng(0)
+  probs = [_random_qp(rng, 50, 15, 50) for _ in range(200)]
+  sol = solve_batch(*[jnp.asarray(np.stack(p)) for p in zip(*probs)])
+  status = np.asarray(sol.status)
+  assert np.all(status == QPStatus.SOLVED), np.bincount(status)
+  for i, (P, q, A, l, u) in enumerate(probs):
+    ref = reference_qp(P, q, A, l, u)
+    assert ref.status == "solved"
+    x = np.asarray(sol.x[i])
+    cost = 0.5 * x @ P @ x + q @ x
+    assert abs(cost - ref.cost) <= 1e-4 * (1.0 + abs(ref.cost)), (i, cost, ref.cost)
+    assert _violation(A, l, u, x) <= 1.0, i
+
+
+def test_infeasible_qps_are_reported():
+  rng = np.random.default_rng(1)
+  probs = []
+  for _ in range(40):
+    P, q, A, l, u = _random_qp(rng, 30, 5, 30)
+    # A copy of the last inequality row whose interval lies beyond the original's.
+    gap = rng.uniform(0.01, 1.0)
+    probs.append((P, q, np.vstack([A, A[-1:]]), np.append(l, u[-1] + gap), np.append(u, u[-1] + gap + 1.0)))
+  sol = solve_batch(*[jnp.asarray(np.stack(p)) for p in zip(*probs)])
+  for i, p in enumerate(probs):
+    assert reference_qp(*p).status == "infeasible"
+  np.testing.assert_array_equal(np.asarray(sol.status), QPStatus.PRIMAL_INFEASIBLE)
+
+
+def test_warm_start_converges_faster_and_to_the_same_point():
+  rng = np.random.default_rng(2)
+  P, q, A, l, u = map(jnp.asarray, _random_qp(rng, 40, 10, 40))
+  cold = solve_qp(P, q, A, l, u)
+  warm = solve_qp(P, q + 1e-3, A, l, u, init=cold)
+  again = solve_qp(P, q + 1e-3, A, l, u)
+  assert int(warm.status) == int(again.status) == QPStatus.SOLVED
+  assert int(warm.iterations) < int(again.iterations)
+  np.testing.assert_allclose(float(qp_cost(P, q + 1e-3, warm.x)), float(qp_cost(P, q + 1e-3, again.x)), rtol=1e-4)
+
+
+def test_iteration_cap_is_a_status_not_an_error():
+  rng = np.random.default_rng(3)
+  P, q, A, l, u = map(jnp.asarray, _random_qp(rng, 40, 10, 40))
+  s = solve_qp(P, q, A, l, u, settings=QPSettings(max_steps=25))
+  assert int(s.status) == QPStatus.MAX_STEPS and int(s.iterations) == 25
+  assert np.all(np.isfinite(np.asarray(s.x)))
