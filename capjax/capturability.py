@@ -85,6 +85,8 @@ class _Static(NamedTuple):
   degen: jax.Array
   n_pivots: jax.Array
   n_iter: jax.Array
+  basis_min: jax.Array  # (6,) the optimal basis where s_min was read (for its derivative)
+  t_row_min: jax.Array  # the row of alpha in it
 
 
 class _Ctx(NamedTuple):
@@ -196,6 +198,8 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
       mode=jnp.where(p1_end & feasible, PRIMAL2, s.mode).astype(jnp.int32),
       sigma=jnp.where(flip, -s.sigma, s.sigma),
       s_min=jnp.where(p2_end & lo, bound, s.s_min),
+      basis_min=jnp.where(p2_end & lo, lp.basis, s.basis_min).astype(jnp.int32),
+      t_row_min=jnp.where(p2_end & lo, lp.t_row, s.t_row_min).astype(jnp.int32),
       s_max=jnp.where(p2_end & ~lo, bound, s.s_max),
       feasible=jnp.where(p1_end, feasible, s.feasible),
       done=s.done | done,
@@ -214,7 +218,7 @@ def _new_walk(lp, speed, running, max_pieces) -> _Walk:
                bases=jnp.zeros(speed.shape + (max_pieces, simplex.N_ROWS), jnp.int32), blocks=rec, kinds=rec)
 
 
-def _replay_walk(W, a, b0, b1, g_norm, speed, w: _Walk, t_row, layout: simplex.Layout, max_alpha):
+def _replay_walk(W, a, b0, b1, g_norm, speed, target, w: _Walk, t_row, layout: simplex.Layout, max_alpha, is_min):
   """Recomputes one state's min-walk from its recorded bases, differentiably.
 
   The loop decides the discrete path (the basis of every piece and how each
@@ -222,6 +226,9 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, w: _Walk, t_row, layout: simplex.L
   (eq. 29) are solved again from the original data on that basis, and the
   pieces integrated again in closed form. Derivatives thus flow through the
   final optimal bases and the integration, never through pivot choices.
+
+  For Algorithm 2's walk (``is_min`` False) a piece that ended by reaching
+  ``target`` (``s_min``) ends there.
 
   Returns ``(alpha, dalpha, time, acc)`` at the end of the recorded pieces.
   """
@@ -245,7 +252,7 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, w: _Walk, t_row, layout: simplex.L
     art = layout.is_art_index(basis[blk])
     end_break = jnp.where(art | (x1b == 0), alpha, -x0b / jnp.where(x1b == 0, -1.0, x1b))
     kind = w.kinds[k]
-    end_c1 = alpha - a0 / jnp.where(gamma == 0, 1.0, gamma)
+    end_c1 = alpha - a0 / jnp.where(gamma == 0, 1.0, gamma) if is_min else target
     end = jnp.where(kind == _END_BREAK, end_break, jnp.where(kind == _END_C1, end_c1, max_alpha))
     p = integrate.piece(dalpha, a0, gamma, jnp.maximum(end - alpha, 0.0))
     new = (alpha + p.du, p.dalpha, time + p.dt, a0 + gamma * p.du)
@@ -259,25 +266,69 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, w: _Walk, t_row, layout: simplex.L
 
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
-def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha):
-  """The min-walk's end ``(alpha, dalpha, time, acc)``: the loop's values, the replay's derivatives.
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5))
+def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha, is_min=True):
+  """A walk's end ``(alpha, dalpha, time, acc)``: the loop's values, the replay's derivatives.
 
-  ``data`` = ``(W, a, b0, b1, g_norm, speed)`` batched. The replay runs only when
-  a derivative is asked for, so plain labelling pays nothing for it.
+  ``data`` = ``(W, a, b0, b1, g_norm, speed, target)`` batched (``target`` is
+  ``s_min`` for Algorithm 2's walk, unused by a min-walk). The replay runs only
+  when a derivative is asked for, so plain labelling pays nothing for it.
   """
-  del data, t_row, layout, max_alpha
+  del data, t_row, layout, max_alpha, is_min
   sg = jax.lax.stop_gradient
   return sg(w.alpha), sg(w.dalpha), sg(w.time), sg(w.acc)
 
 
 @_walk_path.defjvp
-def _walk_path_jvp(layout, max_alpha, primals, tangents):
+def _walk_path_jvp(layout, max_alpha, is_min, primals, tangents):
   data, w, t_row = primals
   d_data = tangents[0]
-  out = _walk_path(data, w, t_row, layout, max_alpha)
-  replay = jax.vmap(_replay_walk, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, None, None))
-  _, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha), (data,), (d_data,))
+  out = _walk_path(data, w, t_row, layout, max_alpha, is_min)
+  replay = jax.vmap(_replay_walk, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, None, None, None))
+  _, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha, is_min), (data,), (d_data,))
+  return out, tan
+
+
+def _basic_solution(W, a, rhs, basis):
+  """``x = B^-1 rhs`` on ``basis`` of the tableau ``[W, a, I]`` (one state; ``rhs`` (6,) or (6, 2))."""
+  dt = W.dtype
+  M = jnp.concatenate([W, a[:, None], jnp.eye(simplex.N_ROWS, dtype=dt)], axis=1)
+  Bk = M[:, basis]
+  # A basis the loop ended on is nonsingular; the guard keeps other lanes finite.
+  ok = jax.lax.stop_gradient(jnp.abs(jnp.linalg.det(Bk)) > 1e-30)
+  return jnp.linalg.solve(jnp.where(ok, Bk, jnp.eye(simplex.N_ROWS, dtype=dt)), rhs)
+
+
+def _s_min_and_margin_32(W, a_static, a_walk, b0, b1, g_norm, basis_s, t_row_s, basis_w, t_row_w):
+  """``(s_min, -ddalpha_min(s_min))`` of one state from the two final bases (C3.2.1).
+
+  ``s_min`` is the static LP's optimal ``t`` on the basis where it was read; the
+  margin is the walk LP's ``-(beta + gamma s_min)`` on stage 4's repaired basis.
+  """
+  s_min = _basic_solution(W, a_static, b0, basis_s)[t_row_s]
+  x = _basic_solution(W, a_walk, jnp.stack([b0, b1], axis=1), basis_w)
+  return s_min, -g_norm * (x[t_row_w, 0] + x[t_row_w, 1] * s_min)
+
+
+def _c32_path(data, aux):
+  return jax.vmap(_s_min_and_margin_32)(*data, *aux)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _loop_values(fn, values, data, aux):
+  """``values`` (computed by the loops) with the derivatives of ``fn(data, aux)``, its differentiable recomputation.
+
+  ``aux`` holds the discrete path (bases, rows); only ``data`` carries tangents.
+  """
+  del fn, data, aux
+  return jax.tree_util.tree_map(jax.lax.stop_gradient, values)
+
+
+@_loop_values.defjvp
+def _loop_values_jvp(fn, primals, tangents):
+  values, data, aux = primals
+  out = _loop_values(fn, values, data, aux)
+  _, tan = jax.jvp(lambda d: fn(d, aux), (data,), (tangents[1],))
   return out, tan
 
 
@@ -325,13 +376,15 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
     lp = init(W, a_static, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)
     i0 = jnp.zeros(B, jnp.int32)
     s = _Static(lp=lp, mode=i0 + PRIMAL1, sigma=jnp.ones(B, dt), s_min=zero, s_max=zero,
-                feasible=jnp.zeros(B, bool), done=~need_static, degen=i0, n_pivots=i0, n_iter=i0)
+                feasible=jnp.zeros(B, bool), done=~need_static, degen=i0, n_pivots=i0, n_iter=i0,
+                basis_min=lp.basis, t_row_min=lp.t_row)
     return _run_static(s, zero_vel, ctx, cap)
 
   st = jax.lax.cond(jnp.any(need_static), static_stage, lambda _: _Static(
       lp=lp_walk, mode=jnp.zeros(B, jnp.int32), sigma=jnp.ones(B, dt), s_min=zero, s_max=zero,
       feasible=jnp.zeros(B, bool), done=jnp.ones(B, bool), degen=jnp.zeros(B, jnp.int32),
-      n_pivots=jnp.zeros(B, jnp.int32), n_iter=jnp.zeros(B, jnp.int32)), None)
+      n_pivots=jnp.zeros(B, jnp.int32), n_iter=jnp.zeros(B, jnp.int32), basis_min=lp_walk.basis,
+      t_row_min=lp_walk.t_row), None)
   static_timeout = need_static & ~st.done
   alpha_zv = w.alpha
   tol_a = tol * (1.0 + jnp.abs(alpha_zv))
@@ -388,13 +441,25 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   back = c32
   # Derivatives of the main path (C1, C2, C3.1) through the replayed walk;
   # the values stay those of the loop.
-  main = (status == S.C1) | (status == S.C2) | (status == S.C3_1)
-  r_alpha, r_dalpha, r_time, r_acc = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d), w, lp_walk.t_row,
-                                                layout, config.max_alpha)
+  main = ((status == S.C1) | (status == S.C2) | (status == S.C3_1)) & ~back
+  r_alpha, r_dalpha, r_time, r_acc = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d, zero), w,
+                                                lp_walk.t_row, layout, config.max_alpha)
   margin = jnp.where(main, jnp.where(status == S.C3_1, -r_acc, -r_dalpha), margin)
   w = w._replace(alpha=jnp.where(main, r_alpha, w.alpha), dalpha=jnp.where(main, r_dalpha, w.dalpha),
                  time=jnp.where(main, r_time, w.time))
-  alpha_end = jnp.where(status == S.C3_2_1, st.s_min, jnp.where(back, wb.alpha, w.alpha))
+  # C3.2 likewise: s_min from the static LP's final basis, Algorithm 2's walk
+  # replayed up to it, and C3.2.1's margin on stage 4's basis.
+  a_static_d = jnp.where(zero_vel[:, None], 0.0, -b1_d)
+  s_min, margin_32_d = _loop_values(
+      _c32_path, (st.s_min, margin_32), (W_d, a_static_d, a_walk_d, b0_d, b1_d, g_norm_d),
+      (st.basis_min, st.t_row_min, wm.lp.basis, wm.lp.t_row))
+  b_alpha, b_dalpha, b_time, _ = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d, s_min), wb, wb.lp.t_row,
+                                            layout, config.max_alpha, False)
+  c321 = (status == S.C3_2_1) & (wm.out != _UNBOUNDED)
+  margin = jnp.where(c321, margin_32_d, jnp.where(back & (status == S.C2), -b_dalpha, margin))
+  wb = wb._replace(alpha=jnp.where(back, b_alpha, wb.alpha), dalpha=jnp.where(back, b_dalpha, wb.dalpha),
+                   time=jnp.where(back, b_time, wb.time))
+  alpha_end = jnp.where(status == S.C3_2_1, s_min, jnp.where(back, wb.alpha, w.alpha))
   dalpha_end = jnp.where((status == S.C1) | (status == S.C2) | (status == S.MAX_ITERATIONS),
                          jnp.where(back, wb.dalpha, w.dalpha), 0.0)
   zero_out = invalid | zero_vel

@@ -25,7 +25,7 @@ from capjax import Status, scenarios
 from conftest import SETTINGS
 
 N_STATES = 500
-EXACT = (Status.C1, Status.C2, Status.C3_1, Status.UNBOUNDED_DECELERATION, Status.ZERO_VELOCITY,
+EXACT = (Status.C1, Status.C2, Status.C3_1, Status.C3_2_1, Status.UNBOUNDED_DECELERATION, Status.ZERO_VELOCITY,
          Status.NO_STATIC_REGION, Status.C3_2_2, Status.C3_3)
 
 
@@ -40,6 +40,34 @@ def _fn(mask):
                              x["mass"])
     return dict(margin=r.margin, final_com=r.final_com, stop_time=r.stop_time), r
   return f
+
+
+def _check_against_differences(f, x, d, candidates, h=1e-6):
+  """jvp of margin / final_com / stop_time along ``d`` against central differences.
+
+  States where ``candidates(status)`` holds, whose status is the same at
+  ``x +- h d`` and whose one-sided differences agree (no kink within the step)
+  are kept; on those the jvp must match to 1e-5 relative. Returns
+  ``(status, kept, tangents)``.
+  """
+  res0 = f(x)[1]
+  n = res0.status.shape[0]
+  out0, tan = jax.jvp(lambda x: f(x)[0], (x,), (d,))
+  shift = lambda s: jax.tree_util.tree_map(lambda a, b: a + s * b, x, d)
+  (op, rp), (om, rm) = f(shift(h)), f(shift(-h))
+  status = np.asarray(res0.status)
+  kept = candidates(status) & (np.asarray(rp.status) == status) & (np.asarray(rm.status) == status)
+  diff = lambda a, b, s: (np.asarray(a) - np.asarray(b)).reshape(n, -1) / s
+  for name in ("margin", "final_com", "stop_time"):
+    assert np.all(np.isfinite(np.asarray(tan[name]))), name
+    c, fwd, bwd = diff(op[name], om[name], 2 * h), diff(op[name], out0[name], h), diff(out0[name], om[name], h)
+    kept &= np.all(np.abs(fwd - bwd) <= 1e-4 * (1 + np.abs(c)), axis=1)
+  for name in ("margin", "final_com", "stop_time"):
+    t = np.asarray(tan[name]).reshape(n, -1)[kept]
+    c = diff(op[name], om[name], 2 * h)[kept]
+    err = np.abs(t - c) / np.maximum(1.0, np.abs(c))
+    assert err.size == 0 or err.max() <= 1e-5, (name, float(err.max()), np.flatnonzero(kept)[np.argmax(err.max(1))])
+  return status, kept, tan
 
 
 SMOOTH_INPUTS = ("com", "com_vel", "points", "mass")
@@ -59,32 +87,8 @@ def test_directional_derivatives_match_central_differences(setting):
   x = _inputs(state)
   f = _fn(state.contacts.mask)
   d = _direction(x, jax.random.PRNGKey(8))
-  res0 = f(x)[1]
-  out0, tan = jax.jvp(lambda x: f(x)[0], (x,), (d,))
-  h = 1e-6
-  shift = lambda s: jax.tree_util.tree_map(lambda a, b: a + s * b, x, d)
-  (op, rp), (om, rm) = f(shift(h)), f(shift(-h))
-  same = lambda a, b: np.asarray(a) == np.asarray(b)
-  path = same(rp.status, res0.status) & same(rm.status, res0.status)
-  status = np.asarray(res0.status)
-  exact = np.isin(status, EXACT)
-  worst, kept = 0.0, path & exact
-  for name in ("margin", "final_com", "stop_time"):
-    t = np.asarray(tan[name]).reshape(N_STATES, -1)
-    assert np.all(np.isfinite(t)), name
-    c = (np.asarray(op[name]) - np.asarray(om[name])).reshape(N_STATES, -1) / (2 * h)
-    fwd = (np.asarray(op[name]) - np.asarray(out0[name])).reshape(N_STATES, -1) / h
-    bwd = (np.asarray(out0[name]) - np.asarray(om[name])).reshape(N_STATES, -1) / h
-    # One-sided differences that disagree: a kink within the step.
-    smooth = np.all(np.abs(fwd - bwd) <= 1e-4 * (1 + np.abs(c)), axis=1)
-    kept = kept & smooth
+  status, kept, tan = _check_against_differences(f, x, d, lambda status: np.isin(status, EXACT))
   assert kept.mean() > 0.9, (kept.mean(), np.bincount(status[~kept]))
-  for name in ("margin", "final_com", "stop_time"):
-    t = np.asarray(tan[name]).reshape(N_STATES, -1)[kept]
-    c = ((np.asarray(op[name]) - np.asarray(om[name])).reshape(N_STATES, -1) / (2 * h))[kept]
-    err = np.abs(t - c) / np.maximum(1.0, np.abs(c))
-    worst = max(worst, float(err.max()))
-    assert err.max() <= 1e-5, (name, float(err.max()), np.flatnonzero(kept)[np.argmax(err.max(1))])
   # Reverse mode agrees with forward mode: <grad of w . margin, d> = w . jvp.
   w = jax.random.normal(jax.random.PRNGKey(9), (N_STATES,))
   g = jax.grad(lambda x: jnp.sum(w * f(x)[0]["margin"]))(x)
@@ -126,3 +130,41 @@ def test_derivatives_stay_finite_at_breakpoints_and_case_boundaries():
         assert np.all(np.isfinite(np.asarray(g))), (c, v)
       jac = jax.jacfwd(lambda v: capjax.capturability(c, v, feet).margin)(v)
       assert np.all(np.isfinite(np.asarray(jac)))
+
+
+def _pushed_towards_support(setting, n, seed):
+  """States whose CoM starts outside its support, moving towards it: many C3.2 (Algorithm 2) cases."""
+  k, coplanar = SETTINGS[setting]
+  state = scenarios.random_multi_contact(jax.random.PRNGKey(seed), n, k, coplanar=coplanar)
+  rng = np.random.default_rng(seed)
+  d = rng.normal(size=(n, 3))
+  d[:, 2] *= 0.2
+  d /= np.linalg.norm(d, axis=1, keepdims=True)
+  com = state.com - rng.uniform(0.05, 0.4, (n, 1)) * d
+  vel = d * rng.uniform(0.3, 3.0, (n, 1))
+  return capjax.CentroidalState(com=jnp.asarray(com), com_vel=jnp.asarray(vel), mass=state.mass, contacts=state.contacts)
+
+
+@pytest.mark.parametrize("setting", list(SETTINGS))
+def test_c32_derivatives_match_central_differences(setting):
+  # C3.2.1's margin -ddalpha_min(s_min) and Algorithm 2's walk (C3.2.2, and C2
+  # reached walking back) differentiate through s_min's basis and the replayed walk.
+  n = 2000
+  state = _pushed_towards_support(setting, n, seed=11)
+  x = _inputs(state)
+  f = _fn(state.contacts.mask)
+  d = _direction(x, jax.random.PRNGKey(12))
+  back = lambda status: (np.isin(status, (Status.C3_2_1, Status.C3_2_2))
+                         | (status == Status.C2) & (np.asarray(f(x)[1].s_min) != 0))
+  status, kept, tan = _check_against_differences(f, x, d, back)
+  assert np.sum(status == Status.C3_2_1) >= 50, np.bincount(status)
+  assert kept.sum() >= 0.9 * back(status).sum(), (kept.sum(), back(status).sum())
+  # Reverse mode agrees with forward mode through the C3.2 recomputation.
+  w = jax.random.normal(jax.random.PRNGKey(13), (n,))
+  g = jax.grad(lambda x: jnp.sum(w * f(x)[0]["margin"]))(x)
+  lhs = sum(float(jnp.sum(g[key] * d[key])) for key in x)
+  rhs = float(jnp.sum(w * tan["margin"]))
+  assert abs(lhs - rhs) <= 1e-8 * (1 + abs(rhs)), (lhs, rhs)
+  # the margin of C3.2.1 really moves (its derivative is not the old zero)
+  c321 = kept & (status == Status.C3_2_1)
+  assert np.mean(np.abs(np.asarray(tan["margin"])[c321]) > 1e-6) > 0.9

@@ -68,10 +68,13 @@ def test_scene(scene, dtype):
   assert ref.status == expected, (name, ref.status)
   c = jnp.asarray
   res = capjax.capturability(c(com, dtype), c(vel, dtype), capjax.make_contacts(c(P, dtype), c(N, dtype), mu))
-  if expected == "C3.3" and dtype == jnp.float32:
-    # Whether a swing settles after max_reversals restarts can hinge on one
-    # breakpoint of a marginal swing; float32 saw it settle where float64 does not.
-    assert int(res.status) in (Status.C3_3, Status.C3_3_CAPTURABLE, Status.C3_3_NOT_CAPTURABLE)
+  if expected == "C3.3":
+    # The oracle stops at C3.3; the engine restarts with the velocity reversed.
+    # The hanging swing settles on its 2nd restart (a swing from rest to rest
+    # that, before the closed-form stop from rest was fixed, ran past its stop).
+    assert int(res.status) == Status.C3_3_CAPTURABLE, (name, Status(int(res.status)).name)
+    assert bool(res.capturable) and float(res.margin) > 0
+    assert np.all(np.isfinite(np.asarray(res.final_com)))
     return
   assert int(res.status) == NAMES[expected], (name, Status(int(res.status)).name)
   assert bool(res.capturable) == ref.capturable
@@ -92,6 +95,30 @@ def test_scene(scene, dtype):
     assert np.all(np.isfinite(np.asarray(f)))
 
 
+def _swing_back_from_rest(contacts, mu, speed):
+  """Where the first C3.3 restart stops, by the reference's LPs and an ODE solver: ``(x, ddalpha there)``."""
+  from scipy.integrate import solve_ivp
+  from capjax.reference.core import _Problem
+
+  class _NoCount:  # the reference counts its LPs; not needed here
+    def __getattr__(self, k):
+      return 0
+
+    def __setattr__(self, k, v):
+      pass
+
+  first = reference_capturability(np.zeros(3), np.array([speed, 0, 0.0]), *contacts, mu)
+  origin, direction = np.array([first.alpha_end, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0])
+  lp = _Problem(origin, direction, *contacts, mu, (0.0, 0.0, -G), None, None, _NoCount())
+  dd = lambda a: lp.value(a, 1)[1]
+  stop = lambda t, y: y[1] if t > 1e-6 else 1.0
+  stop.terminal, stop.direction = True, -1
+  sol = solve_ivp(lambda t, y: [y[1], dd(y[0])], [0, 5], [0.0, 0.0], events=stop, max_step=2e-3, rtol=1e-9,
+                  atol=1e-12)
+  a = sol.y[0, -1]
+  return origin[0] - a, dd(a)
+
+
 def test_c33_settled_by_reversing():
   """Hanging from a ledge with mu = 1: the CoM swings past S = [-0.1, 0.1] and stops at
   a = -0.1 + sqrt(0.01 + d^2/g); reversed, ddalpha' = g (a - alpha' - 0.1) is one linear
@@ -105,9 +132,15 @@ def test_c33_settled_by_reversing():
   np.testing.assert_allclose(float(res.margin), G * (a - 0.1), rtol=1e-9)
   np.testing.assert_allclose(float(res.alpha_end), 0.2 - a, rtol=1e-9)
   np.testing.assert_allclose(np.asarray(res.final_com), [0.2 - a, 0, 0], atol=1e-9)
-  # mu = 0.5: friction caps the deceleration inside S and every swing overshoots.
+  # mu = 0.5: the swing back starts at rest and stops inside S on the first
+  # restart. Oracle: the reference's LP for ddalpha_min along the reversed
+  # line, integrated by solve_ivp from rest to the next stop.
   res = capjax.capturability(jnp.zeros(3), jnp.array([d, 0, 0.0]), capjax.make_contacts(*LEDGE, 0.5))
-  assert int(res.status) == Status.C3_3 and not bool(res.capturable)
+  x_stop, acc = _swing_back_from_rest(LEDGE, 0.5, d)
+  assert -0.1 <= x_stop <= 0.1
+  assert int(res.status) == Status.C3_3_CAPTURABLE and bool(res.capturable)
+  np.testing.assert_allclose(float(res.final_com[0]), x_stop, atol=1e-5)
+  np.testing.assert_allclose(float(res.margin), -acc, rtol=1e-4)
   off = capjax.capturability(jnp.zeros(3), jnp.array([d, 0, 0.0]), capjax.make_contacts(*LEDGE, 1.0),
                              config=capjax.Config(max_reversals=0))
   assert int(off.status) == Status.C3_3
