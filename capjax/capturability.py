@@ -233,17 +233,13 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, target, w: _Walk, t_row, layout: s
   Returns ``(alpha, dalpha, time, acc)`` at the end of the recorded pieces.
   """
   dt = W.dtype
-  M = jnp.concatenate([W, a[:, None], jnp.eye(simplex.N_ROWS, dtype=dt)], axis=1)
+  M = _tableau_columns(W, a)
   rhs = jnp.stack([b0, b1], axis=1)
-  eye = jnp.eye(simplex.N_ROWS, dtype=dt)
 
   def one(carry, k):
     alpha, dalpha, time, acc = carry
     basis = w.bases[k]
-    Bk = M[:, basis]
-    # A basis the loop used is nonsingular; the guard only keeps padding finite.
-    ok = jax.lax.stop_gradient(jnp.abs(jnp.linalg.det(Bk)) > 1e-30)
-    x = jnp.linalg.solve(jnp.where(ok, Bk, eye), rhs)
+    x, ok = _basic_solution(M, rhs, basis)
     beta_n, gamma_n = x[t_row, 0], x[t_row, 1]
     a0 = g_norm * (beta_n + gamma_n * alpha)
     gamma = g_norm * gamma_n
@@ -266,7 +262,6 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, target, w: _Walk, t_row, layout: s
 
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5))
 def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha, is_min=True):
   """A walk's end ``(alpha, dalpha, time, acc)``: the loop's values, the replay's derivatives.
 
@@ -274,29 +269,30 @@ def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha, is_min=
   ``s_min`` for Algorithm 2's walk, unused by a min-walk). The replay runs only
   when a derivative is asked for, so plain labelling pays nothing for it.
   """
-  del data, t_row, layout, max_alpha, is_min
-  sg = jax.lax.stop_gradient
-  return sg(w.alpha), sg(w.dalpha), sg(w.time), sg(w.acc)
+  replay = functools.partial(_replay_batch, layout=layout, max_alpha=max_alpha, is_min=is_min)
+  return _loop_values(replay, (w.alpha, w.dalpha, w.time, w.acc), data, (w, t_row))
 
 
-@_walk_path.defjvp
-def _walk_path_jvp(layout, max_alpha, is_min, primals, tangents):
-  data, w, t_row = primals
-  d_data = tangents[0]
-  out = _walk_path(data, w, t_row, layout, max_alpha, is_min)
-  replay = jax.vmap(_replay_walk, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, None, None, None))
-  _, tan = jax.jvp(lambda d: replay(*d, w, t_row, layout, max_alpha, is_min), (data,), (d_data,))
-  return out, tan
+def _replay_batch(data, aux, layout, max_alpha, is_min):
+  w, t_row = aux
+  replay = jax.vmap(_replay_walk, in_axes=(0,) * 9 + (None, None, None))
+  return replay(*data, w, t_row, layout, max_alpha, is_min)
 
 
-def _basic_solution(W, a, rhs, basis):
-  """``x = B^-1 rhs`` on ``basis`` of the tableau ``[W, a, I]`` (one state; ``rhs`` (6,) or (6, 2))."""
-  dt = W.dtype
-  M = jnp.concatenate([W, a[:, None], jnp.eye(simplex.N_ROWS, dtype=dt)], axis=1)
+def _tableau_columns(W, a):
+  """The constraint columns ``[W, a, I]`` of a tableau (one state), artificials last."""
+  return jnp.concatenate([W, a[:, None], jnp.eye(simplex.N_ROWS, dtype=W.dtype)], axis=1)
+
+
+def _basic_solution(M, rhs, basis):
+  """``(x, ok)``: ``x = B^-1 rhs`` for the columns ``basis`` of ``M`` (:func:`_tableau_columns`).
+
+  A basis the loop used is nonsingular (``ok``); the guard only keeps padding
+  and other lanes finite.
+  """
   Bk = M[:, basis]
-  # A basis the loop ended on is nonsingular; the guard keeps other lanes finite.
   ok = jax.lax.stop_gradient(jnp.abs(jnp.linalg.det(Bk)) > 1e-30)
-  return jnp.linalg.solve(jnp.where(ok, Bk, jnp.eye(simplex.N_ROWS, dtype=dt)), rhs)
+  return jnp.linalg.solve(jnp.where(ok, Bk, jnp.eye(simplex.N_ROWS, dtype=M.dtype)), rhs), ok
 
 
 def _s_min_and_margin_32(W, a_static, a_walk, b0, b1, g_norm, basis_s, t_row_s, basis_w, t_row_w):
@@ -305,8 +301,8 @@ def _s_min_and_margin_32(W, a_static, a_walk, b0, b1, g_norm, basis_s, t_row_s, 
   ``s_min`` is the static LP's optimal ``t`` on the basis where it was read; the
   margin is the walk LP's ``-(beta + gamma s_min)`` on stage 4's repaired basis.
   """
-  s_min = _basic_solution(W, a_static, b0, basis_s)[t_row_s]
-  x = _basic_solution(W, a_walk, jnp.stack([b0, b1], axis=1), basis_w)
+  s_min = _basic_solution(_tableau_columns(W, a_static), b0, basis_s)[0][t_row_s]
+  x, _ = _basic_solution(_tableau_columns(W, a_walk), jnp.stack([b0, b1], axis=1), basis_w)
   return s_min, -g_norm * (x[t_row_w, 0] + x[t_row_w, 1] * s_min)
 
 

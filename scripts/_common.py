@@ -34,3 +34,28 @@ def timed(fn):
   t0 = time.perf_counter()
   out = jax.block_until_ready(fn())
   return out, time.perf_counter() - t0
+
+
+def add_study_args(ap, seed: int = 0) -> None:
+  """``--seed`` and ``--out`` (the figure's folder), as every study script takes them."""
+  ap.add_argument("--seed", type=int, default=seed)
+  ap.add_argument("--out", default="docs/figures/", help="folder of the figure")
+
+
+def start_study(args, argv) -> Path:
+  """Creates ``args.out`` and prints the machine and the command line; returns the folder."""
+  import sys
+  out = Path(args.out)
+  out.mkdir(parents=True, exist_ok=True)
+  print(f"machine: {machine()}")
+  print(f"command: {' '.join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))}")
+  return out
+
+
+def save_figure(fig, path: Path, title: str) -> Path:
+  """Titles ``fig`` with ``title`` and the machine, lays it out and writes it to ``path``."""
+  fig.suptitle(f"{title}; {machine().split(', jax')[0]}", fontsize=9)
+  fig.tight_layout()
+  fig.savefig(path, dpi=120)
+  print(f"\nfigure: {path}")
+  return path

@@ -23,11 +23,7 @@ with Newton's points, and the evaluation counts.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
-import time
-from pathlib import Path
 
 import jax
 
@@ -36,7 +32,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from _common import machine, timed  # noqa: E402  (scripts/ is on sys.path when run as a script)
+from _common import add_study_args, save_figure, start_study, timed  # noqa: E402  (scripts/ is on sys.path when run as a script)
 import capjax  # noqa: E402
 from capjax import Status, studies  # noqa: E402
 from capjax.studies import PushStatus  # noqa: E402
@@ -82,13 +78,9 @@ def main(argv=None) -> int:
   ap.add_argument("--n", type=int, default=10_000, help="states in all, split over the 4 settings")
   ap.add_argument("--tol", type=float, default=1e-6, help="bracket width to stop at [m/s]")
   ap.add_argument("--s-cap", type=float, default=20.0, help="largest push tried [m/s]")
-  ap.add_argument("--seed", type=int, default=0)
-  ap.add_argument("--out", default="docs/figures/", help="folder of the figure")
+  add_study_args(ap, seed=0)
   args = ap.parse_args(argv)
-  out = Path(args.out)
-  out.mkdir(parents=True, exist_ok=True)
-  print(f"machine: {machine()}")
-  print(f"command: {' '.join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))}")
+  out = start_study(args, argv)
   print(f"tol {args.tol:g} m/s, s_cap {args.s_cap:g} m/s, float64; evaluations = capturability calls per state "
         "(the one at s = 0 included)")
   per = args.n // len(SETTINGS)
@@ -213,11 +205,7 @@ def main(argv=None) -> int:
   a.set_xticks(x, [f"{r['setting']} contacts" for r in rows])
   a.set_ylabel("mean evaluations per converged state")
   a.legend(fontsize=8)
-  fig.suptitle(f"max_push: {len(conv)} states, {machine().split(', jax')[0]}", fontsize=9)
-  fig.tight_layout()
-  path = out / "max_push.png"
-  fig.savefig(path, dpi=120)
-  print(f"\nfigure: {path}")
+  save_figure(fig, out / "max_push.png", f"max_push: {len(conv)} states")
   return 0
 
 

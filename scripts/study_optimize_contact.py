@@ -23,11 +23,7 @@ with the optimizer's path, and the objective along the steps.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
-import time
-from pathlib import Path
 
 import jax
 
@@ -36,7 +32,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from _common import machine, timed  # noqa: E402  (scripts/ is on sys.path when run as a script)
+from _common import add_study_args, save_figure, start_study, timed  # noqa: E402  (scripts/ is on sys.path when run as a script)
 import capjax  # noqa: E402
 from capjax import studies  # noqa: E402
 
@@ -49,13 +45,9 @@ def main(argv=None) -> int:
   ap.add_argument("--clip", type=float, default=10.0, help="margins clipped at this [m/s^2]")
   ap.add_argument("--grid", type=int, default=41, help="grid points per axis of the check")
   ap.add_argument("--start", type=float, nargs=2, default=(-0.25, 0.625), help="start (x, z) [m]")
-  ap.add_argument("--seed", type=int, default=0)
-  ap.add_argument("--out", default="docs/figures/", help="folder of the figure")
+  add_study_args(ap, seed=0)
   args = ap.parse_args(argv)
-  out = Path(args.out)
-  out.mkdir(parents=True, exist_ok=True)
-  print(f"machine: {machine()}")
-  print(f"command: {' '.join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))}")
+  out = start_study(args, argv)
   problem = studies.hand_on_wall(jax.random.PRNGKey(args.seed), n_pushes=args.pushes)
   print(f"{args.pushes} pushes, objective mean(min(margin, {args.clip:g})), box x in "
         f"[{float(problem.lower[0]):g}, {float(problem.upper[0]):g}] m, z in [{float(problem.lower[1]):g}, "
@@ -112,11 +104,7 @@ def main(argv=None) -> int:
   a.set_title(f"{args.pushes} pushes; capturable {100 * float(res.capturable0):.0f}% -> "
               f"{100 * float(res.capturable):.0f}%")
   a.legend(fontsize=8)
-  fig.suptitle(f"optimize_contact: a hand on a wall; {machine().split(', jax')[0]}", fontsize=9)
-  fig.tight_layout()
-  fpath = out / "optimize_contact.png"
-  fig.savefig(fpath, dpi=120)
-  print(f"\nfigure: {fpath}")
+  save_figure(fig, out / "optimize_contact.png", "optimize_contact: a hand on a wall")
   return 0
 
 

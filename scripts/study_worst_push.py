@@ -22,20 +22,15 @@ gap to the dense minimum along the steps.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
-import time
-from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from _common import machine, timed  # noqa: E402  (scripts/ is on sys.path when run as a script)
+from _common import add_study_args, save_figure, start_study, timed  # noqa: E402  (scripts/ is on sys.path when run as a script)
 import capjax  # noqa: E402
 from capjax import studies  # noqa: E402
 from capjax.studies import PushStatus  # noqa: E402
@@ -61,13 +56,9 @@ def main(argv=None) -> int:
   ap.add_argument("--dense", type=int, default=2000, help="directions of the dense check")
   ap.add_argument("--horizontal", action="store_true", help="horizontal pushes only (d_z = 0)")
   ap.add_argument("--tol", type=float, default=1e-6, help="max_push tolerance [m/s]")
-  ap.add_argument("--seed", type=int, default=1)
-  ap.add_argument("--out", default="docs/figures/", help="folder of the figure")
+  add_study_args(ap, seed=1)
   args = ap.parse_args(argv)
-  out = Path(args.out)
-  out.mkdir(parents=True, exist_ok=True)
-  print(f"machine: {machine()}")
-  print(f"command: {' '.join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))}")
+  out = start_study(args, argv)
   kind = "horizontal pushes (d_z = 0)" if args.horizontal else "3-D pushes (the whole sphere)"
   dense = studies.circle_directions(args.dense) if args.horizontal else studies.fibonacci_sphere(args.dense)
   print(f"{kind}; worst_push: {args.starts} starts x {args.steps} Adam steps (lr {args.lr:g}, cosine decay); "
@@ -155,11 +146,8 @@ def main(argv=None) -> int:
   a.set_xlabel("Adam step")
   a.set_ylabel("best so far - dense min [m/s] (+1e-6)")
   a.set_title(f"{len(rows)} states, {args.starts} starts each (at or below the dense min: 1e-6)", fontsize=10)
-  fig.suptitle(f"worst_push ({kind}); {machine().split(', jax')[0]}", fontsize=9)
-  fig.tight_layout()
-  fpath = out / ("worst_push_horizontal.png" if args.horizontal else "worst_push.png")
-  fig.savefig(fpath, dpi=120)
-  print(f"\nfigure: {fpath}")
+  save_figure(fig, out / ("worst_push_horizontal.png" if args.horizontal else "worst_push.png"),
+              f"worst_push ({kind})")
   return 0
 
 

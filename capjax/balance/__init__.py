@@ -12,10 +12,11 @@
 
 from capjax.balance.controller import VARIANTS, Gains, Robot, Variant, make_robot
 from capjax.balance.qp import QPSettings, QPSolution, QPStatus, solve_qp
-from capjax.balance.simulate import GroundTruth, Outcome, Settings, Trials, best_of_variants, run_trials
+from capjax.balance.simulate import (GroundTruth, Outcome, Program, Settings, Trials, best_of_variants, make_program,
+                                     run_trials)
 
 __all__ = [
     "VARIANTS", "Gains", "Robot", "Variant", "make_robot",
     "QPSettings", "QPSolution", "QPStatus", "solve_qp",
-    "GroundTruth", "Outcome", "Settings", "Trials", "best_of_variants", "run_trials",
+    "GroundTruth", "Outcome", "Program", "Settings", "Trials", "best_of_variants", "make_program", "run_trials",
 ]

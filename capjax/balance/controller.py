@@ -267,6 +267,20 @@ class Command(NamedTuple):
   solution: qp_lib.QPSolution
 
 
+def force_map(robot: Robot) -> np.ndarray:
+  """``(3K, 4K)``: the stacked contact forces ``f = force_map @ lam`` of the normalized unknowns ``lam``.
+
+  Block diagonal: contact ``k``'s 4 generators times ``m |g|`` (the unknowns are
+  ``lambda / (m |g|)``, O(1) for the QP's scaling). A constant of the robot.
+  """
+  mg = robot.mass * float(np.linalg.norm(robot.gravity))
+  K = robot.generators.shape[0]
+  out = np.zeros((3 * K, 4 * K))
+  for k in range(K):
+    out[3 * k:3 * k + 3, 4 * k:4 * k + 4] = mg * robot.generators[k].T
+  return out
+
+
 def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, gains: Gains, dt: float):
   """The QP ``(P, q, A, l, u)`` of one control step (see the module docstring).
 
@@ -277,14 +291,11 @@ def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, 
   nv = terms.M.shape[0]
   nu = nv - 6
   K = robot.contact_body.shape[0]
-  mg = robot.mass * float(np.linalg.norm(robot.gravity))
-  G = jnp.asarray(robot.generators)  # (K, 4, 3)
-  # Contact forces f = mg * Gf @ lam, stacked (3K, 4K).
-  Gf = mg * jax.scipy.linalg.block_diag(*[G[k].T for k in range(K)])
+  dt_ = terms.M.dtype
+  Gf = jnp.asarray(force_map(robot), dt_)
   JtG = terms.J.T @ Gf  # (nv, 4K)
   nl = 4 * K
   n = nv + nl
-  dt_ = terms.M.dtype
   zeros = lambda *s: jnp.zeros(s, dt_)
 
   # Cost: w_com ||Sf lam + g - ddc_des||^2 + ||dv_j - ddq_des||^2 + w_force ||lam||^2.
@@ -331,8 +342,7 @@ def control(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant=VARI
   P, q, A, l, u = balance_qp(terms, qpos, qvel, ref, robot, variant, gains, dt)
   sol = qp_lib.solve_qp(P, q, A, l, u, settings=settings, init=warm)
   dv, lam = sol.x[:nv], sol.x[nv:]
-  mg = robot.mass * float(np.linalg.norm(robot.gravity))
-  forces = mg * jnp.einsum("kgi,kg->ki", jnp.asarray(robot.generators, dv.dtype), lam.reshape(K, 4))
+  forces = (jnp.asarray(force_map(robot), dv.dtype) @ lam).reshape(K, 3)
   tau = terms.M[6:] @ dv + terms.h[6:] - terms.J[:, 6:].T @ forces.reshape(-1)
   return Command(dv=dv, tau=tau, forces=forces, solution=sol)
 

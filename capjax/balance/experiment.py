@@ -15,7 +15,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -102,17 +102,23 @@ def run_setting(setting: str, states, sim_settings: sim.Settings = sim.Settings(
                        device=str(jax.devices()[0].device_kind))
 
 
-def subsample_aucs(margin, fell, n_sub: int, size: int, seed: int = 0) -> np.ndarray:
-  """AUCs on ``n_sub`` disjoint random sub-samples of ``size`` states (Appendix E's spread)."""
-  rng = np.random.default_rng(seed)
-  perm = rng.permutation(margin.shape[0])
+def subsamples(fell, n_sub: int, seed: int = 0) -> List[np.ndarray]:
+  """Indices of up to ``n_sub`` disjoint random sub-samples of ``len(fell) // n_sub`` states, each with both classes."""
+  n = fell.shape[0]
+  size = max(n // n_sub, 1)
+  perm = np.random.default_rng(seed).permutation(n)
   out = []
   for i in range(n_sub):
     idx = perm[i * size:(i + 1) * size]
     if idx.size < size or fell[idx].all() or not fell[idx].any():
       break
-    out.append(metrics.auc(margin[idx], fell[idx]))
-  return np.asarray(out)
+    out.append(idx)
+  return out
+
+
+def subsample_aucs(margin, fell, n_sub: int, seed: int = 0) -> np.ndarray:
+  """AUCs on the :func:`subsamples` (Appendix E's spread)."""
+  return np.asarray([metrics.auc(margin[idx], fell[idx]) for idx in subsamples(fell, n_sub, seed)])
 
 
 def summarize(r: SettingResult, n_sub: int = 10) -> dict:
@@ -129,7 +135,7 @@ def summarize(r: SettingResult, n_sub: int = 10) -> dict:
   for name in PREDICTORS:
     m = r.margins[name]
     c = metrics.roc(m, r.fell)
-    sub = subsample_aucs(m, r.fell, n_sub, size)
+    sub = subsample_aucs(m, r.fell, n_sub)
     s["predictors"][name] = {"auc": metrics.auc(c), "false_alarm_at_0": c.at_zero[0], "detection_at_0": c.at_zero[1],
                              "auc_subsamples": sub.tolist(), "subsample_size": size}
   return s
@@ -151,14 +157,8 @@ def plot_setting(r: SettingResult, path: Path, n_sub: int = 10) -> Path:
     return path
   metrics.plot_roc({PREDICTOR_TITLES[k]: r.margins[k] for k in PREDICTORS}, r.fell, ax=ax,
                    title=f"{TITLES[r.setting]} ({r.fell.shape[0]} states, {int(r.fell.sum())} falls)")
-  rng = np.random.default_rng(0)
-  perm = rng.permutation(r.fell.shape[0])
-  size = max(r.fell.shape[0] // n_sub, 1)
   colors = [line.get_color() for line in ax.lines[:len(PREDICTORS)]]
-  for i in range(n_sub):
-    idx = perm[i * size:(i + 1) * size]
-    if idx.size < size or r.fell[idx].all() or not r.fell[idx].any():
-      break
+  for idx in subsamples(r.fell, n_sub):
     for k, color in zip(PREDICTORS, colors):
       c = metrics.roc(r.margins[k][idx], r.fell[idx])
       ax.plot(c.false_alarm, c.detection, color=color, alpha=0.15, linewidth=0.7)

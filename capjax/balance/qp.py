@@ -218,31 +218,32 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
 
   st0 = _State(x=x0, z=z0, y=y0, rho=rho0, k=jnp.zeros((), jnp.int32), status=jnp.int32(QPStatus.MAX_STEPS),
                done=jnp.zeros((), bool), r_prim=jnp.full((), jnp.inf, dt), r_dual=jnp.full((), jnp.inf, dt))
-  polished = jnp.zeros((), bool)
-  x, y = x0, y0
   # Without polish: one ADMM run to eps. With it: polish after each run, and
   # where the guessed active set was wrong, go on with a 10x tighter eps.
+  polished = jnp.zeros((), bool)
+  x, y, r_prim, r_dual, status = st0.x, st0.y, st0.r_prim, st0.r_dual, st0.status
   for stage in range(s.polish_stages if s.polish else 1):
     eps = 10.0 ** -stage
     st = jax.lax.while_loop(lambda c: ~c.done & (c.k < s.max_steps), lambda c: block(c, eps), st0)
-    if not s.polish:
-      x, y, r_prim, r_dual = st.x, st.y, st.r_prim, st.r_dual
-      break
-    xp, yp, ok = _polish(S, is_eq, st.x, st.y, s)
-    ok = ok & ~polished & (st.status == QPStatus.SOLVED)
-    rp, rd, _, _, _ = residuals(xp, jnp.clip(S.A @ xp, S.l, S.u), yp)
-    first = stage == 0
-    x = jnp.where(ok, xp, st.x if first else jnp.where(polished, x, st.x))
-    y = jnp.where(ok, yp, st.y if first else jnp.where(polished, y, st.y))
-    r_prim = jnp.where(ok, rp, st.r_prim if first else jnp.where(polished, r_prim, st.r_prim))
-    r_dual = jnp.where(ok, rd, st.r_dual if first else jnp.where(polished, r_dual, st.r_dual))
-    status = st.status if first else jnp.where(polished, status, st.status)
-    polished = polished | ok
+    if s.polish:
+      xp, yp, ok = _polish(S, is_eq, st.x, st.y, s)
+      ok = ok & (st.status == QPStatus.SOLVED)
+      rp, rd, _, _, _ = residuals(xp, jnp.clip(S.A @ xp, S.l, S.u), yp)
+    else:
+      xp, yp, rp, rd, ok = st.x, st.y, st.r_prim, st.r_dual, jnp.zeros((), bool)
+    # Lanes polished at an earlier stage were done (their ADMM state did not move).
+    new = ok & ~polished
+    keep = polished
+    x = jnp.where(new, xp, jnp.where(keep, x, st.x))
+    y = jnp.where(new, yp, jnp.where(keep, y, st.y))
+    r_prim = jnp.where(new, rp, jnp.where(keep, r_prim, st.r_prim))
+    r_dual = jnp.where(new, rd, jnp.where(keep, r_dual, st.r_dual))
+    status = jnp.where(keep, status, st.status)
+    polished = polished | new
     # The next stage runs only where ADMM converged but the polish failed.
     st0 = st._replace(done=polished | (st.status == QPStatus.PRIMAL_INFEASIBLE))
-  st = st._replace(status=status if s.polish else st.status)
   z = jnp.clip(S.A @ x, S.l, S.u)
-  return QPSolution(x=x * S.D, y=y * S.E / S.c, z=z / S.E, status=st.status, iterations=st.k,
+  return QPSolution(x=x * S.D, y=y * S.E / S.c, z=z / S.E, status=status, iterations=st.k,
                     primal_residual=r_prim, dual_residual=r_dual, rho=st.rho, polished=polished)
 
 

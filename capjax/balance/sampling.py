@@ -54,6 +54,7 @@ from typing import Dict, List, NamedTuple, Optional, Tuple
 import mujoco
 import numpy as np
 
+from capjax.mjx.bridge import root_body
 from capjax.mjx.scenes import SCENES, _rotvec, joint_velocity_limits, load_scene
 
 log = logging.getLogger(__name__)
@@ -167,10 +168,6 @@ class InitialStates(NamedTuple):
 # The contact model.
 
 
-def _root_body(model: mujoco.MjModel) -> int:
-  return int(model.jnt_bodyid[list(model.jnt_type).index(mujoco.mjtJoint.mjJNT_FREE)])
-
-
 def _contact_layout(model: mujoco.MjModel):
   """``[(robot site, target site, kind, [(name, geom id or -1)])]``, feet then hands, right first."""
   out = []
@@ -279,7 +276,7 @@ class _Sampler:
     self.data = mujoco.MjData(m)
     self.cm = contact_model(m, scene)
     self.layout = _contact_layout(m)
-    self.root = _root_body(m)
+    self.root = root_body(m)
     self.mass = float(m.body_subtreemass[self.root])
     hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
     self.hinge_qpos = np.array([m.jnt_qposadr[j] for j in hinges])

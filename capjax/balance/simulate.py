@@ -165,19 +165,24 @@ class Trials(NamedTuple):
   variant: str
 
 
-_ADVANCE_CACHE = {}
+class Program(NamedTuple):
+  """The jitted pieces of a batch of trials for one robot and scene (build once: :func:`make_program`).
+
+  Attributes:
+    start: ``(qpos (B, nq), qvel (B, nv)) -> Trial``.
+    advance: ``(Trial, VariantParams) -> Trial``, ``settings.chunk`` steps (:func:`make_advance`).
+  """
+
+  start: Callable
+  advance: Callable
 
 
-def _advance_for(model: mujoco.MjModel, robot: ctl.Robot, settings: Settings):
-  # One jitted program per (model, contacts, settings), reused by every variant and batch.
-  key = (id(model), robot.contact_body.tobytes(), robot.contact_local.tobytes(), robot.normals.tobytes(), settings)
-  if key not in _ADVANCE_CACHE:
-    _ADVANCE_CACHE.clear()
-    mx = mjx.put_model(model)
-    template = mjx.make_data(mx)
-    start_fn = jax.jit(lambda q, v: start(mx, template, robot, q, v, settings))
-    _ADVANCE_CACHE[key] = (model, make_advance(mx, robot, settings), start_fn)
-  return _ADVANCE_CACHE[key][1:]
+def make_program(model: mujoco.MjModel, robot: ctl.Robot, settings: Settings = Settings()) -> Program:
+  """Compiles (lazily) the trial program; every variant and batch size reuses it."""
+  mx = mjx.put_model(model)
+  template = mjx.make_data(mx)
+  return Program(start=jax.jit(lambda q, v: start(mx, template, robot, q, v, settings)),
+                 advance=make_advance(mx, robot, settings))
 
 
 def _bucket(n: int, smallest: int = 8) -> int:
@@ -189,15 +194,17 @@ def _bucket(n: int, smallest: int = 8) -> int:
 
 def run_trials(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
                variant: ctl.Variant = ctl.VARIANTS[0], settings: Settings = Settings(),
-               progress: Optional[Callable[[str], None]] = None, dtype=None) -> Trials:
+               progress: Optional[Callable[[str], None]] = None, dtype=None,
+               program: Optional[Program] = None) -> Trials:
   """Runs one controller variant from every state ``qpos (B, nq)``, ``qvel (B, nv)`` to its end.
 
   Between chunks of ``settings.chunk`` steps the ended trials leave the batch
-  (the batch is padded to a power of two, so few shapes compile).
+  (padded to few sizes, see :func:`_bucket`, so few shapes compile). Pass the
+  ``program`` of :func:`make_program` to reuse its compilations across calls.
   """
   t0 = time.perf_counter()
   dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
-  advance, start_fn = _advance_for(model, robot, settings)
+  start_fn, advance = program or make_program(model, robot, settings)
   B = qpos.shape[0]
   out = {k: np.zeros(B, dt) for k, dt in (("outcome", np.int32), ("time", float), ("steps", np.int32),
                                           ("unsolved", np.int32), ("qp_iterations", np.int64),
@@ -211,14 +218,14 @@ def run_trials(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: 
   params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), variant.params())
   while idx.size:
     trial = advance(trial, params)
-    oc = np.asarray(trial.outcome)[:idx.size]
-    ended = oc != Outcome.RUNNING
-    host = jax.tree_util.tree_map(np.asarray, trial)
+    # Only the per-trial summaries come to the host, not the QP warm starts.
+    host = {k: np.asarray(getattr(trial, k))[:idx.size] for k in out}
+    ended = host["outcome"] != Outcome.RUNNING
     for k in out:
-      out[k][idx[ended]] = getattr(host, k)[:idx.size][ended]
+      out[k][idx[ended]] = host[k][ended]
     if progress:
       progress(f"{variant.name}: {int(np.sum(out['outcome'] != 0))}/{B} ended, "
-               f"t = {float(host.time[:idx.size].max()):.2f} s, {time.perf_counter() - t0:.0f} s wall")
+               f"t = {float(host['time'].max()):.2f} s, {time.perf_counter() - t0:.0f} s wall")
     keep = np.nonzero(~ended)[0]
     idx = idx[keep]
     if not idx.size:
@@ -254,8 +261,9 @@ def best_of_variants(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, 
   solved_by = np.full(B, -1, np.int32)
   todo = np.arange(B)
   runs = []
+  program = make_program(model, robot, settings)
   for i, variant in enumerate(variants):
-    r = run_trials(model, robot, qpos[todo], qvel[todo], variant, settings, progress, dtype)
+    r = run_trials(model, robot, qpos[todo], qvel[todo], variant, settings, progress, dtype, program)
     runs.append((todo, r))
     outcome[todo] = r.outcome
     ok = r.outcome == Outcome.RECOVERED
