@@ -30,6 +30,8 @@ def main(argv=None):
   p.add_argument("--steps", type=int, default=50)
   p.add_argument("--float32", action="store_true")
   p.add_argument("--workers", type=int, default=None)
+  p.add_argument("--pieces", action="store_true",
+                 help="also time the pieces of one step (dynamics terms, QP build, one ADMM block, one polish)")
   args = p.parse_args(argv)
   import jax
   if not args.float32:
@@ -70,6 +72,50 @@ def main(argv=None):
     live = int(np.sum(np.asarray(trial.outcome) == 0))
     print(f"batch {b}: {b * args.steps / dt:.3g} trial-steps/s ({dt:.2f} s for {args.steps} steps; first chunk "
           f"with compile {t_compile:.1f} s), {iters:.1f} ADMM iterations/step, {live} still running", flush=True)
+    if args.pieces:
+      time_pieces(mx, template, robot, settings, params, trial)
+
+
+def _timed(fn, *args, repeat=5):
+  import jax
+  jax.block_until_ready(fn(*args))
+  t0 = time.perf_counter()
+  for _ in range(repeat):
+    jax.block_until_ready(fn(*args))
+  return (time.perf_counter() - t0) / repeat
+
+
+def time_pieces(mx, template, robot, settings, params, trial):
+  """Milliseconds per call, at the trial batch, of each piece of one control step."""
+  import jax
+  import jax.numpy as jnp
+
+  from capjax.balance import controller as ctl
+  from capjax.balance import qp as qp_lib
+
+  terms_fn = jax.jit(jax.vmap(lambda q, v: ctl.dynamics_terms(mx, template, robot, q, v)))
+  build = jax.jit(jax.vmap(lambda tm, q, v, r: ctl.balance_qp(tm, q, v, r, robot, params, settings.gains, settings.dt)))
+  terms = terms_fn(trial.qpos, trial.qvel)
+  P, q, A, l, u = build(terms, trial.qpos, trial.qvel, trial.ref)
+  s = settings.qp
+  # One ADMM block (check_every iterations, no polish) and the whole solve as the trials run it.
+  block = qp_lib.QPSettings(max_steps=s.check_every, check_every=s.check_every, eps_abs=0.0, eps_rel=0.0,
+                            polish=False)
+  solve = lambda st: jax.jit(jax.vmap(lambda P, q, A, l, u, w: qp_lib.solve_qp(P, q, A, l, u, settings=st, init=w)))
+  polish_only = qp_lib.QPSettings(max_steps=0, polish=True, polish_stages=1, eps_abs=1e30, eps_rel=0.0)
+  whole = jax.jit(lambda P, q, A, l, u, w: qp_lib.solve_qp_batch(P, q, A, l, u, settings=s, init=w,
+                                                                   stages=settings.qp_stages))
+  b = trial.qpos.shape[0]
+  out = {"dynamics terms": _timed(terms_fn, trial.qpos, trial.qvel),
+         "QP build": _timed(build, terms, trial.qpos, trial.qvel, trial.ref),
+         f"ADMM block ({s.check_every} iterations)": _timed(solve(block), P, q, A, l, u, trial.warm),
+         "polish": _timed(solve(polish_only), P, q, A, l, u, trial.warm),
+         "whole QP solve": _timed(whole, P, q, A, l, u, trial.warm)}
+  sol = whole(P, q, A, l, u, trial.warm)
+  its = jnp.asarray(sol.iterations)
+  print(f"  pieces at batch {b}: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in out.items()), flush=True)
+  print(f"  whole solve: iterations mean {float(its.mean()):.1f}, max {int(its.max())}, "
+        f"polished {float(jnp.mean(sol.polished)):.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -55,8 +55,9 @@ def parse(argv=None):
   p.add_argument("--dt", type=float, default=1e-3, help="control step [s]")
   p.add_argument("--chunk", type=int, default=250, help="control steps per device call")
   p.add_argument("--variants", type=int, default=3, help="how many of the 3 controller variants to try")
-  p.add_argument("--qp-max-steps", type=int, default=200,
-                 help="ADMM iteration cap per control step (the next step warm-starts where it stopped)")
+  p.add_argument("--qp-stages", type=_stages, default=None,
+                 help="QP iteration budget per stage and the fraction of the batch it takes, e.g. 50:1,450:0.125 "
+                      "(default: capjax.balance.simulate.Settings)")
   p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
   p.add_argument("--workers", type=int, default=None, help="sampling processes")
   p.add_argument("--n-sub", type=int, default=10, help="independent sub-samples for the AUC spread")
@@ -99,6 +100,10 @@ def report(summaries, args, seconds, command) -> str:
   return "\n".join(lines)
 
 
+def _stages(text):
+  return tuple((int(it), float(frac)) for it, frac in (part.split(":") for part in text.split(",")))
+
+
 def main(argv=None):
   args = parse(argv)
   import jax
@@ -110,9 +115,8 @@ def main(argv=None):
   from capjax.balance.controller import VARIANTS
 
   settings = args.settings or list(ex.SETTINGS)
-  from capjax.balance.qp import QPSettings
   sim_settings = sim.Settings(dt=args.dt, max_time=args.max_time, chunk=args.chunk,
-                              qp=QPSettings(max_steps=args.qp_max_steps))
+                              qp_stages=args.qp_stages or sim.Settings().qp_stages)
   args.out.mkdir(parents=True, exist_ok=True)
   t_all = time.perf_counter()
   summaries = []

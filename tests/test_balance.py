@@ -175,3 +175,13 @@ def test_small_push_recovers_and_a_weak_robot_falls(flat):
   weak = robot._replace(tau_max=0.01 * robot.tau_max, dq_max=1e-3 * robot.dq_max)
   r = sim.run_trials(m, weak, Q, 0.0 * V, settings=sim.Settings(max_time=0.2, chunk=50))
   assert list(r.outcome) == [sim.Outcome.INFEASIBLE] * 2 and np.all(r.steps <= 5), r
+
+
+def test_a_qp_left_unsolved_step_after_step_ends_the_trial(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 2, seed=6, speed=0.2)
+  # A tolerance no ADMM block reaches and no polish: every step hits its budget.
+  never = sim.Settings(max_time=0.2, chunk=20, max_unsolved=3, qp_stages=((25, 1.0),),
+                       qp=qp_lib.QPSettings(eps_abs=1e-16, eps_rel=1e-16, polish=False))
+  r = sim.run_trials(m, robot, Q, V, settings=never)
+  assert list(r.outcome) == [sim.Outcome.UNSOLVED] * 2 and list(r.steps) == [3, 3], r

@@ -21,7 +21,7 @@ def _script():
 
 def test_experiment_runs_every_setting(tmp_path):
   out = tmp_path / "paper"
-  _script().main(["--n", "3", "--max-time", "0.1", "--chunk", "50", "--variants", "2", "--qp-max-steps", "50",
+  _script().main(["--n", "3", "--max-time", "0.1", "--chunk", "50", "--variants", "2", "--qp-stages", "25:1,25:0.5",
                   "--workers", "1", "--out", str(out)])
   summaries = json.loads((out / "summary.json").read_text())
   assert [s["setting"] for s in summaries] == list(ex.SETTINGS)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from capjax.balance.qp import QPSettings, QPStatus, qp_cost, solve_qp
+from capjax.balance.qp import QPSettings, QPStatus, qp_cost, solve_qp, solve_qp_batch
 from capjax.reference.qp import reference_qp
 
 pytest.importorskip("clarabel")
@@ -76,3 +76,38 @@ def test_iteration_cap_is_a_status_not_an_error():
   s = solve_qp(P, q, A, l, u, settings=QPSettings(max_steps=25))
   assert int(s.status) == QPStatus.MAX_STEPS and int(s.iterations) == 25
   assert np.all(np.isfinite(np.asarray(s.x)))
+
+
+def test_batch_solve_gathers_hard_lanes_and_matches_the_plain_solve():
+  # Mixed difficulty: a well-scaled half and a badly scaled half (rows of mixed scale
+  # need hundreds of iterations); a capacity of 10% forces several rounds.
+  rng = np.random.default_rng(4)
+  probs = [_random_qp(rng, 30, 8, 30) for _ in range(40)]
+  args = [jnp.asarray(np.stack(p)) for p in zip(*probs)]
+  s = QPSettings(max_steps=1000)
+  plain = jax.jit(jax.vmap(lambda P, q, A, l, u: solve_qp(P, q, A, l, u, settings=s)))(*args)
+  batch = jax.jit(lambda *a: solve_qp_batch(*a, settings=s, stages=((25, 1.0), (975, 0.1))))(*args)
+  its = np.asarray(plain.iterations)
+  assert np.sum(its > 25) > 4, its  # more hard lanes than one round's 4 slots
+  np.testing.assert_array_equal(np.asarray(batch.status), np.asarray(plain.status))
+  assert np.all(np.asarray(batch.status) == QPStatus.SOLVED)
+  for i, (P, q, A, l, u) in enumerate(probs):
+    ref = reference_qp(P, q, A, l, u)
+    x = np.asarray(batch.x[i])
+    assert abs(qp_cost(P, q, x) - ref.cost) <= 1e-4 * (1.0 + abs(ref.cost)), i
+    assert _violation(A, l, u, x) <= 1.0, i
+  # inactive lanes take only the first stage
+  idle = solve_qp_batch(*args, settings=s, stages=((25, 1.0), (975, 0.1)), active=jnp.zeros(40, bool))
+  hard = its > 25
+  assert np.all(np.asarray(idle.status)[hard] == QPStatus.MAX_STEPS)
+  assert np.all(np.asarray(idle.iterations)[hard] == 25)
+
+
+def test_warm_start_from_the_solution_polishes_without_iterating():
+  rng = np.random.default_rng(5)
+  P, q, A, l, u = map(jnp.asarray, _random_qp(rng, 40, 10, 40))
+  cold = solve_qp(P, q, A, l, u)
+  assert bool(cold.polished)
+  again = solve_qp(P, q, A, l, u, init=cold)
+  assert int(again.status) == QPStatus.SOLVED and bool(again.polished) and int(again.iterations) == 0
+  np.testing.assert_allclose(np.asarray(again.x), np.asarray(cold.x), rtol=1e-8, atol=1e-8)

@@ -4,7 +4,7 @@ Per control step, for the robot state ``(q, v)`` with ``K`` contact points held
 fixed, the QP (30) of the paper over ``(dv, f, tau)`` is
 
     minimize    w_com ||ddc - ddc_des||^2 + ||ddq_j - ddq_j_des||^2
-    subject to  J dv = -dJ v                        (rigid contacts)
+    subject to  J dv = -dJ v                        (rigid contacts, full rank per body)
                 M dv + h = J' f + S' tau            (floating-base dynamics)
                 f = G lambda, lambda >= 0           (the predictor's 4-generator cones)
                 -tau_max <= tau <= tau_max
@@ -281,6 +281,60 @@ def force_map(robot: Robot) -> np.ndarray:
   return out
 
 
+def contact_groups(robot: Robot) -> Tuple[Tuple[int, ...], ...]:
+  """The contact points grouped by body: a tuple of index tuples, in body order of first appearance."""
+  groups = {}
+  for k, b in enumerate(np.asarray(robot.contact_body).tolist()):
+    groups.setdefault(b, []).append(k)
+  return tuple(tuple(g) for g in groups.values())
+
+
+def _rigid_rows(n_points: int) -> int:
+  # A body with 3 or more contact points (a sole) is held by its 6 rigid-body
+  # rows; 1 or 2 points (a hand) keep their 3 rows each.
+  return 6 if n_points >= 3 else 3 * n_points
+
+
+def contact_constraints(J, rhs, points, robot: Robot):
+  """The rigid-contact equalities ``J dv = rhs`` with one full-rank block per body.
+
+  The 12 rows of a sole's 4 corners have rank 6: they are ``T`` times the
+  sole's spatial acceleration, with ``T = [I, -[p_k - o]x]`` stacked. Kept as
+  they are, any round-off in their right-hand side (the drift correction, the
+  centripetal part of ``dJ v``) makes the equalities inconsistent: the QP is
+  then infeasible in exact arithmetic and ADMM crawls. Each such body's rows
+  are replaced by ``T^+ J dv = T^+ rhs``, the least-squares rigid motion of its
+  points (exact where the points move rigidly, as they do).
+
+  Args:
+    J: ``(3K, nv)``; rhs: ``(3K,)``; points: ``(K, 3)`` world contact points.
+
+  Returns:
+    ``(A (r, nv), b (r,))`` with ``r`` from :func:`contact_rows`.
+  """
+  rows, rhs_out = [], []
+  for g in contact_groups(robot):
+    idx = np.concatenate([np.arange(3 * k, 3 * k + 3) for k in g])
+    Jg, bg = J[idx], rhs[idx]
+    if _rigid_rows(len(g)) == 6:
+      r = points[np.asarray(g)] - jnp.mean(points[np.asarray(g)], axis=0)
+      skew = jnp.stack([jnp.stack([jnp.zeros_like(r[:, 0]), -r[:, 2], r[:, 1]], -1),
+                        jnp.stack([r[:, 2], jnp.zeros_like(r[:, 0]), -r[:, 0]], -1),
+                        jnp.stack([-r[:, 1], r[:, 0], jnp.zeros_like(r[:, 0])], -1)], -2)  # (k, 3, 3): [r]x
+      eye = jnp.broadcast_to(jnp.eye(3, dtype=J.dtype), skew.shape)
+      T = jnp.concatenate([eye, -skew], -1).reshape(-1, 6)  # v_k = v_o + w x r_k = v_o - [r_k]x w
+      pinv = jnp.linalg.solve(T.T @ T, T.T)  # (6, 3k)
+      Jg, bg = pinv @ Jg, pinv @ bg
+    rows.append(Jg)
+    rhs_out.append(bg)
+  return jnp.concatenate(rows), jnp.concatenate(rhs_out)
+
+
+def contact_rows(robot: Robot) -> int:
+  """Number of rigid-contact equality rows of the QP (see :func:`contact_constraints`)."""
+  return sum(_rigid_rows(len(g)) for g in contact_groups(robot))
+
+
 def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, gains: Gains, dt: float):
   """The QP ``(P, q, A, l, u)`` of one control step (see the module docstring).
 
@@ -314,10 +368,12 @@ def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, 
   P = P.at[:6, :6].set(2e-8 * jnp.eye(6, dtype=dt_))
   qv = zeros(n).at[nv:].set(2.0 * gains.w_com * Sf.T @ (g - ddc_des)).at[6:nv].set(-2.0 * ddq_des)
 
-  # Equalities: rigid contacts (3K rows) and the unactuated dynamics (6 rows).
+  # Equalities: rigid contacts (6 rows per sole, 3 per point contact) and the
+  # unactuated dynamics (6 rows).
   drift = terms.points - ref.points0
   rhs_c = -terms.dJv - gains.kp_contact * drift.reshape(-1) - gains.kd_contact * (terms.J @ qvel)
-  A_c = jnp.concatenate([terms.J, zeros(3 * K, nl)], 1)
+  J_c, rhs_c = contact_constraints(terms.J, rhs_c, terms.points, robot)
+  A_c = jnp.concatenate([J_c, zeros(J_c.shape[0], nl)], 1)
   A_b = jnp.concatenate([terms.M[:6], -JtG[:6]], 1)
   rhs_b = -terms.h[:6]
   # Inequalities: torques, generator coefficients, joint accelerations.
@@ -337,10 +393,14 @@ def control(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant=VARI
             gains: Gains = Gains(), dt: float = 1e-3, settings: qp_lib.QPSettings = qp_lib.QPSettings(),
             warm: qp_lib.QPSolution = None) -> Command:
   """Solves one control step's QP and returns the :class:`Command`."""
+  P, q, A, l, u = balance_qp(terms, qpos, qvel, ref, robot, variant, gains, dt)
+  return command(terms, qp_lib.solve_qp(P, q, A, l, u, settings=settings, init=warm), robot)
+
+
+def command(terms: Terms, sol: qp_lib.QPSolution, robot: Robot) -> Command:
+  """The :class:`Command` of a solution of :func:`balance_qp` (one state)."""
   nv = terms.M.shape[0]
   K = robot.contact_body.shape[0]
-  P, q, A, l, u = balance_qp(terms, qpos, qvel, ref, robot, variant, gains, dt)
-  sol = qp_lib.solve_qp(P, q, A, l, u, settings=settings, init=warm)
   dv, lam = sol.x[:nv], sol.x[nv:]
   forces = (jnp.asarray(force_map(robot), dv.dtype) @ lam).reshape(K, 3)
   tau = terms.M[6:] @ dv + terms.h[6:] - terms.J[:, 6:].T @ forces.reshape(-1)
@@ -350,4 +410,4 @@ def control(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant=VARI
 def qp_problem_size(robot: Robot, nv: int) -> Tuple[int, int]:
   """``(n, m)``: unknowns and constraint rows of the controller's QP."""
   K = robot.contact_body.shape[0]
-  return nv + 4 * K, 3 * K + 6 + (nv - 6) + 4 * K + (nv - 6)
+  return nv + 4 * K, contact_rows(robot) + 6 + (nv - 6) + 4 * K + (nv - 6)

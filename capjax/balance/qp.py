@@ -28,7 +28,8 @@ from the last control step converges in a few.
 from __future__ import annotations
 
 import enum
-from typing import NamedTuple, Optional
+import math
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -84,6 +85,8 @@ class QPSettings(NamedTuple):
   large weight (the controller's CoM task) pushes on active constraints.
   Where the polish fails, ADMM goes on to a 10x smaller ``eps`` and polishes
   again, up to ``polish_stages`` times (all within ``max_steps``).
+  ``polish_warm``: with a warm start, first polish on the warm start's active
+  set, and stop there (0 iterations) where that succeeds.
   """
 
   max_steps: int = 4000
@@ -98,9 +101,10 @@ class QPSettings(NamedTuple):
   equality_rho_factor: float = 1e3
   adaptive_rho_tolerance: float = 5.0
   polish: bool = True
-  polish_delta: float = 1e-9
+  polish_delta: float = 1e-7
   polish_refine: int = 3
   polish_stages: int = 3
+  polish_warm: bool = True
 
 
 class _Scaled(NamedTuple):
@@ -222,6 +226,15 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
   # where the guessed active set was wrong, go on with a 10x tighter eps.
   polished = jnp.zeros((), bool)
   x, y, r_prim, r_dual, status = st0.x, st0.y, st0.r_prim, st0.r_dual, st0.status
+  if s.polish and s.polish_warm and init is not None:
+    # A control loop's active set rarely changes from one step to the next:
+    # the warm start's own active set, polished, often solves the QP outright.
+    xp, yp, polished = _polish(S, is_eq, x0, y0, s)
+    rp, rd, _, _, _ = residuals(xp, jnp.clip(S.A @ xp, S.l, S.u), yp)
+    x, y = jnp.where(polished, xp, x), jnp.where(polished, yp, y)
+    r_prim, r_dual = jnp.where(polished, rp, r_prim), jnp.where(polished, rd, r_dual)
+    status = jnp.where(polished, QPStatus.SOLVED, status).astype(jnp.int32)
+    st0 = st0._replace(done=polished)
   for stage in range(s.polish_stages if s.polish else 1):
     eps = 10.0 ** -stage
     st = jax.lax.while_loop(lambda c: ~c.done & (c.k < s.max_steps), lambda c: block(c, eps), st0)
@@ -247,38 +260,104 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
                     primal_residual=r_prim, dual_residual=r_dual, rho=st.rho, polished=polished)
 
 
+def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Optional[QPSolution] = None,
+                   stages: Sequence[Tuple[int, float]] = ((50, 1.0), (450, 0.125)),
+                   active: Optional[jax.Array] = None) -> QPSolution:
+  """Solves a batch of QPs (leading axis ``B`` on every argument), hard ones apart.
+
+  Under ``vmap`` every lane waits for the slowest, and in a batch of controller
+  QPs a few percent need hundreds of iterations (near-infeasible ones) while
+  most need none (the warm start's active set solves them). So the solve runs
+  in ``stages`` of ``(iterations, fraction)``: the first runs every lane for
+  up to its ``iterations``; each later one gathers the lanes still at
+  ``MAX_STEPS`` into a batch of ``ceil(fraction * B)``, continues them from
+  where they stopped (warm start: ``x``, ``y``, ``rho``) for up to its
+  ``iterations``, and scatters them back; in rounds if more lanes remain than
+  fit. The cost then follows the number of hard lanes, and every lane gets
+  the full budget ``sum(iterations)`` (``settings.max_steps`` is ignored).
+
+  Args:
+    P, q, A, l, u: ``(B, ...)`` as in :func:`solve_qp`.
+    settings: :class:`QPSettings`; init: a batched :class:`QPSolution` or None.
+    stages: ``(iterations, fraction)`` pairs; the first fraction must be 1.
+    active: ``(B,)`` bool, lanes worth the later stages (default all): ended
+      trials padding a batch only take the first.
+
+  Returns:
+    The batched :class:`QPSolution`; ``iterations`` summed over the stages.
+  """
+  B = P.shape[0]
+  if stages[0][1] != 1.0:
+    raise ValueError("the first stage must take every lane (fraction 1)")
+  solve = lambda st, w: jax.vmap(lambda P, q, A, l, u, w: solve_qp(P, q, A, l, u, settings=st, init=w))
+  first = settings._replace(max_steps=int(stages[0][0]))
+  if init is None:
+    sol = jax.vmap(lambda P, q, A, l, u: solve_qp(P, q, A, l, u, settings=first))(P, q, A, l, u)
+  else:
+    sol = solve(first, init)(P, q, A, l, u, init)
+  active = jnp.ones(B, bool) if active is None else active
+  for iterations, fraction in stages[1:]:
+    cap = max(1, min(B, math.ceil(fraction * B)))
+    st = settings._replace(max_steps=int(iterations))
+
+    def round_(c, st=st, cap=cap):
+      sol, todo, r = c
+      idx = jnp.nonzero(todo, size=cap, fill_value=B)[0]  # B: an empty slot, dropped on scatter
+      g = jnp.minimum(idx, B - 1)
+      take = lambda x: x[g]
+      sub = solve(st, sol)(take(P), take(q), take(A), take(l), take(u), jax.tree_util.tree_map(take, sol))
+      sub = sub._replace(iterations=sub.iterations + sol.iterations[g])
+      sol = jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b, mode="drop"), sol, sub)
+      return sol, todo.at[idx].set(False, mode="drop"), r + 1
+
+    todo = active & (sol.status == QPStatus.MAX_STEPS)
+    rounds = math.ceil(B / cap)
+    sol, _, _ = jax.lax.while_loop(lambda c, rounds=rounds: jnp.any(c[1]) & (c[2] < rounds), round_,
+                                   (sol, todo, jnp.zeros((), jnp.int32)))
+  return sol
+
+
 def _polish(S: _Scaled, is_eq, x, y, s: QPSettings):
   """OSQP's polish, in the scaled problem: ``(x, y, ok)``.
 
   Rows whose multiplier is clearly nonzero (or equalities) are taken as active
   at the bound the sign names; the rest are dropped (their ``y`` is 0). The
-  regularized KKT system of that guess is solved with a few steps of
-  iterative refinement against the exact one; ``ok`` if the result is
-  feasible and its multipliers keep their signs.
+  KKT system of that guess,
+
+      [[P, A_a'], [A_a, 0]] [x; y_a] = [-q; b_a],
+
+  is solved through its regularized form with ``-delta I`` in the (2, 2) block,
+  whose Schur complement ``H = P + delta I + A_a' A_a / delta`` is ``n x n``
+  and positive definite (one Cholesky factorization, where the full system
+  would need an LU of ``n + m``), plus a few steps of iterative refinement
+  against the exact system. ``ok`` if the result is feasible and its
+  multipliers keep their signs: then it satisfies the QP's KKT conditions.
   """
-  n, m = S.P.shape[0], S.A.shape[0]
   tol_y = 1e-7 * jnp.maximum(1.0, jnp.max(jnp.abs(y)))
   hi = is_eq | (y > tol_y)
   lo = ~is_eq & (y < -tol_y)
   act = hi | lo
-  b = jnp.where(hi, S.u, S.l)
+  b = jnp.where(act, jnp.where(hi, S.u, S.l), 0.0)
   Am = S.A * act[:, None]
-  dt = S.P.dtype
   d = s.polish_delta
-  # Inactive rows become y_i = 0 (identity rows), so the system keeps its shape.
-  K0 = jnp.block([[S.P, Am.T], [Am, -jnp.diag((~act).astype(dt))]])
-  Kd = K0 + jnp.diag(jnp.concatenate([jnp.full(n, d, dt), -d * act.astype(dt)]))
-  rhs = jnp.concatenate([-S.q, jnp.where(act, b, 0.0)])
-  lu = jax.scipy.linalg.lu_factor(Kd)
-  sol = jax.scipy.linalg.lu_solve(lu, rhs)
+  n = S.P.shape[0]
+  H = S.P + d * jnp.eye(n, dtype=S.P.dtype) + (Am.T @ Am) / d
+  L = jnp.linalg.cholesky(H)
+
+  def solve(rx, ry):  # the regularized system for a right-hand side (rx, ry)
+    dx = jax.scipy.linalg.cho_solve((L, True), rx + Am.T @ ry / d)
+    return dx, (Am @ dx - ry) / d
+
+  xp, yp = solve(-S.q, b)
   for _ in range(s.polish_refine):
-    sol = sol + jax.scipy.linalg.lu_solve(lu, rhs - K0 @ sol)
-  xp, yp = sol[:n], jnp.where(act, sol[n:], 0.0)
+    dx, dy = solve(-S.q - S.P @ xp - Am.T @ yp, b - Am @ xp)
+    xp, yp = xp + dx, yp + dy
+  yp = jnp.where(act, yp, 0.0)
   Ax = S.A @ xp
   scale = 1.0 + jnp.max(jnp.abs(Ax))
   feasible = jnp.all((Ax <= S.u + 1e-9 * scale) & (Ax >= S.l - 1e-9 * scale))
   signs = jnp.all(jnp.where(is_eq, True, jnp.where(hi, yp >= -tol_y, jnp.where(lo, yp <= tol_y, True))))
-  finite = jnp.all(jnp.isfinite(sol))
+  finite = jnp.all(jnp.isfinite(xp)) & jnp.all(jnp.isfinite(yp))
   return xp, yp, feasible & signs & finite
 
 

@@ -9,7 +9,14 @@ contacts hold exactly as long as the QP is feasible. A trial ends
 * ``RECOVERED`` once ``||v|| < 0.01`` (the paper's test);
 * ``INFEASIBLE`` when the QP has no solution (a fall, as in the paper);
 * ``SLIPPED`` when a contact point is more than 10 cm from where it started (a fall);
-* ``TIMEOUT`` at ``max_time`` without either (counted as a fall, reported apart).
+* ``TIMEOUT`` at ``max_time`` without either (counted as a fall, reported apart);
+* ``UNSOLVED`` when the QP solver used its whole budget without a solution or
+  an infeasibility certificate on ``max_unsolved`` steps in a row (a fall,
+  reported apart). ADMM certifies infeasibility slowly on these QPs: on a
+  sample of 327 budget-capped controller QPs, Clarabel called 252 infeasible,
+  and the trials that stay capped step after step are the infeasible ones. A
+  trial that went on would apply commands that violate the constraints (feet
+  that pull on the ground).
 
 :func:`run_trials` advances a batch in jitted chunks of steps and, between
 chunks, drops the trials that have ended, so the cost follows the live ones.
@@ -22,7 +29,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from typing import Callable, NamedTuple, Optional, Sequence
+from typing import Callable, NamedTuple, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +49,8 @@ class Outcome(enum.IntEnum):
   INFEASIBLE = 2
   SLIPPED = 3
   TIMEOUT = 4
+  #: The QP hit its iteration budget on ``max_unsolved`` steps in a row (a fall, reported apart).
+  UNSOLVED = 5
 
 
 class Trial(NamedTuple):
@@ -52,7 +61,8 @@ class Trial(NamedTuple):
     ref: the :class:`capjax.balance.controller.Reference` of each trial.
     warm: the last step's QP solution (the next step's warm start).
     outcome: ``(B,)`` int32 :class:`Outcome`; time: ``(B,)`` time simulated [s].
-    steps: ``(B,)`` control steps done; unsolved: ``(B,)`` steps whose QP hit its cap.
+    steps: ``(B,)`` control steps done; unsolved: ``(B,)`` steps whose QP hit its cap;
+    unsolved_run: ``(B,)`` of those, the ones in a row up to now.
     qp_iterations: ``(B,)`` ADMM iterations summed over the steps.
     max_drift: ``(B,)`` largest contact-point displacement so far [m].
   """
@@ -65,6 +75,7 @@ class Trial(NamedTuple):
   time: jax.Array
   steps: jax.Array
   unsolved: jax.Array
+  unsolved_run: jax.Array
   qp_iterations: jax.Array
   max_drift: jax.Array
 
@@ -76,14 +87,22 @@ class Settings(NamedTuple):
     dt: control and integration step [s] (the paper's 1 ms).
     max_time: time cap [s]; recover_speed: ``||v||`` under which a trial has recovered;
     slip: contact displacement [m] that counts as a fall; chunk: steps per jitted call.
+    max_unsolved: steps in a row without a QP solution that end a trial (``UNSOLVED``).
+    qp: the QP solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
+      ``eps`` 1e-3 suffices because the polish makes solutions exact where it
+      succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5.
+    qp_stages: ``(iterations, fraction of the batch)`` of :func:`~capjax.balance.qp.solve_qp_batch`:
+      every QP gets up to 50 iterations, the hardest eighth up to 450 more.
   """
 
   dt: float = 1e-3
   max_time: float = 3.0
   recover_speed: float = 0.01
   slip: float = 0.1
+  max_unsolved: int = 10
   chunk: int = 250
-  qp: qp_lib.QPSettings = qp_lib.QPSettings(max_steps=500)
+  qp: qp_lib.QPSettings = qp_lib.QPSettings(eps_abs=1e-3, eps_rel=1e-3)
+  qp_stages: Tuple[Tuple[int, float], ...] = ((50, 1.0), (450, 0.125))
   gains: ctl.Gains = ctl.Gains()
 
 
@@ -101,13 +120,24 @@ def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, se
   warm = qp_lib.QPSolution(x=z(n), y=z(m), z=z(m), status=i0, iterations=i0, primal_residual=z(),
                            dual_residual=z(), rho=z() + settings.qp.rho, polished=jnp.zeros(B, bool))
   return Trial(qpos=qpos, qvel=qvel, ref=ref, warm=warm, outcome=i0, time=z(), steps=i0, unsolved=i0,
-               qp_iterations=i0, max_drift=z())
+               unsolved_run=i0, qp_iterations=i0, max_drift=z())
 
 
 def _step(model, template, robot, variant, settings: Settings, t: Trial) -> Trial:
-  """One control step of one trial (vmapped by the caller)."""
-  terms = ctl.dynamics_terms(model, template, robot, t.qpos, t.qvel)
-  cmd = ctl.control(terms, t.qpos, t.qvel, t.ref, robot, variant, settings.gains, settings.dt, settings.qp, t.warm)
+  """One control step of a batch of trials (leading axis: the trial)."""
+  per_trial = lambda f: jax.vmap(f, in_axes=(0,) * 4)
+  terms = jax.vmap(lambda q, v: ctl.dynamics_terms(model, template, robot, q, v))(t.qpos, t.qvel)
+  P, q, A, l, u = per_trial(lambda tm, q, v, r: ctl.balance_qp(tm, q, v, r, robot, variant, settings.gains,
+                                                                settings.dt))(terms, t.qpos, t.qvel, t.ref)
+  # Ended trials (still in the batch until the chunk ends) skip the hard-lane stages.
+  sol = qp_lib.solve_qp_batch(P, q, A, l, u, settings=settings.qp, init=t.warm, stages=settings.qp_stages,
+                              active=t.outcome == Outcome.RUNNING)
+  cmd = jax.vmap(lambda tm, s: ctl.command(tm, s, robot))(terms, sol)
+  return jax.vmap(lambda t, terms, cmd: _advance_one(settings, t, terms, cmd))(t, terms, cmd)
+
+
+def _advance_one(settings: Settings, t: Trial, terms: ctl.Terms, cmd: ctl.Command) -> Trial:
+  """Integrates one trial over one step with its command, and decides whether it has ended."""
   sol = cmd.solution
   infeasible = sol.status == qp_lib.QPStatus.PRIMAL_INFEASIBLE
   qvel = t.qvel + settings.dt * cmd.dv
@@ -115,14 +145,17 @@ def _step(model, template, robot, variant, settings: Settings, t: Trial) -> Tria
   drift = jnp.max(jnp.linalg.norm(terms.points - t.ref.points0, axis=-1))
   max_drift = jnp.maximum(t.max_drift, drift)
   time_ = t.time + settings.dt
+  unsolved = sol.status == qp_lib.QPStatus.MAX_STEPS
+  unsolved_run = jnp.where(unsolved, t.unsolved_run + 1, 0)
   outcome = jnp.select(
-      [infeasible, max_drift > settings.slip, jnp.linalg.norm(qvel) < settings.recover_speed,
-       time_ >= settings.max_time - 0.5 * settings.dt],
-      [Outcome.INFEASIBLE, Outcome.SLIPPED, Outcome.RECOVERED, Outcome.TIMEOUT], Outcome.RUNNING).astype(jnp.int32)
+      [infeasible, max_drift > settings.slip, unsolved_run >= settings.max_unsolved,
+       jnp.linalg.norm(qvel) < settings.recover_speed, time_ >= settings.max_time - 0.5 * settings.dt],
+      [Outcome.INFEASIBLE, Outcome.SLIPPED, Outcome.UNSOLVED, Outcome.RECOVERED, Outcome.TIMEOUT],
+      Outcome.RUNNING).astype(jnp.int32)
   # An infeasible step changes nothing: the trial ends where the QP failed.
   keep = lambda new, old: jnp.where(infeasible, old, new)
   return t._replace(qpos=keep(qpos, t.qpos), qvel=keep(qvel, t.qvel), warm=sol, outcome=outcome, time=time_,
-                    steps=t.steps + 1, unsolved=t.unsolved + (sol.status == qp_lib.QPStatus.MAX_STEPS),
+                    steps=t.steps + 1, unsolved=t.unsolved + unsolved, unsolved_run=unsolved_run,
                     qp_iterations=t.qp_iterations + sol.iterations, max_drift=max_drift)
 
 
@@ -133,11 +166,10 @@ def make_advance(model: mjx.Model, robot: ctl.Robot, settings: Settings = Settin
   so the three controllers share one compilation.
   """
   template = mjx.make_data(model)
-  body = jax.vmap(lambda t, p: _step(model, template, robot, p, settings, t), in_axes=(0, None))
 
   def advance(trial: Trial, params: ctl.VariantParams) -> Trial:
     def one(_, t):
-      new = body(t, params)
+      new = _step(model, template, robot, params, settings, t)
       live = t.outcome == Outcome.RUNNING
       return jax.tree_util.tree_map(lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b),
                                     new, t)
