@@ -328,6 +328,23 @@ def _loop_values_jvp(fn, primals, tangents):
   return out, tan
 
 
+def walk_lp_data(contacts: Contacts, com, v, g_hat):
+  """The data of LP (25) along the unit direction ``v``, in units where ``|g| = 1``, moments about ``com``.
+
+  ``min / max ddalpha  s.t.  W f = b0 + alpha b1 + ddalpha a,  f >= 0`` (the
+  equalities are the CoM's Newton-Euler equations with ``ddc = ddalpha v``).
+
+  Args:
+    contacts: ``(..., K)`` contacts; com, v, g_hat: ``(..., 3)``.
+
+  Returns:
+    ``(W (..., 6, 4K), a (..., 6), b0 (..., 6), b1 (..., 6))``.
+  """
+  z3 = jnp.zeros_like(v)
+  return (cones.wrench_matrix(contacts, com), -jnp.concatenate([v, z3], -1), jnp.concatenate([-g_hat, z3], -1),
+          jnp.concatenate([z3, jnp.cross(g_hat, v)], -1))
+
+
 def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Config) -> Result:
   """Judges a flat batch ``(B, ...)`` of states."""
   dt = com.dtype
@@ -344,11 +361,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   zero_vel = speed <= config.zero_velocity_tol
   ex = jnp.array([1.0, 0.0, 0.0], dt)
   v = jnp.where(zero_vel[:, None], ex, com_vel / jnp.where(zero_vel, 1.0, speed)[:, None])
-  W_d = cones.wrench_matrix(contacts, com)  # (B, 6, N)
-  z3 = jnp.zeros_like(v)
-  b0_d = jnp.concatenate([-g_hat, z3], -1)
-  b1_d = jnp.concatenate([z3, jnp.cross(g_hat, v)], -1)
-  a_walk_d = -jnp.concatenate([v, z3], -1)
+  W_d, a_walk_d, b0_d, b1_d = walk_lp_data(contacts, com, v, g_hat)
   # The loops only decide the discrete path: no derivatives through pivots.
   sg = jax.lax.stop_gradient
   W, b0, b1, a_walk, g_norm_d, speed_d = sg(W_d), sg(b0_d), sg(b1_d), sg(a_walk_d), g_norm, speed

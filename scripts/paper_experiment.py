@@ -58,6 +58,7 @@ def parse(argv=None):
   p.add_argument("--qp-stages", type=_stages, default=None,
                  help="QP iteration budget per stage and the fraction of the batch it takes, e.g. 50:1,450:0.125 "
                       "(default: capjax.balance.simulate.Settings)")
+  p.add_argument("--slots", type=int, default=None, help="trials run at once (default: all states of a setting)")
   p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
   p.add_argument("--workers", type=int, default=None, help="sampling processes")
   p.add_argument("--n-sub", type=int, default=10, help="independent sub-samples for the AUC spread")
@@ -88,11 +89,12 @@ def report(summaries, args, seconds, command) -> str:
                    f"{fmt_pct(p['detection_at_0'])} | {fmt_pct(p['false_alarm_at_0'])} |")
   lines += ["", "Ground truth per setting (outcome of the last controller tried; recoveries per variant):", ""]
   for s in summaries:
-    runs = "; ".join(f"{v['variant']}: {v['trials']} trials, {v['seconds']:.0f} s, "
+    runs = "; ".join(f"{v['variant']}: {v['trials']} trials, {v['steps']} steps, "
                      f"{v['mean_qp_iterations']:.0f} ADMM iterations/step, {v['qp_unsolved_steps']} capped QPs"
                      for v in s["variant_runs"])
     lines.append(f"- **{s['setting']}** ({s['scene']}): {s['outcomes']}; recovered by {s['recovered_by_variant']}. "
-                 f"{runs}. Labelling {s['seconds_predict']:.1f} s.")
+                 f"{runs}. Controller {s['seconds_controller']:.0f} s (all variants in one batch), "
+                 f"labelling {s['seconds_predict']:.1f} s.")
   lines += ["", "What the paper found, per setting:", ""]
   for s in summaries:
     lines.append(f"- {s['setting']}: {PAPER[s['setting']]}. Figure: `figures/paper_roc_{s['setting']}.png`.")
@@ -135,7 +137,7 @@ def main(argv=None):
       states = sampling.sample_initial_states(scene, args.n, seed=args.seed, workers=args.workers)
     print(f"[{setting}] {states.qpos.shape[0]} states in {time.perf_counter() - t0:.1f} s", flush=True)
     r = ex.run_setting(setting, states, sim_settings, VARIANTS[:args.variants],
-                       progress=lambda msg: print(f"[{setting}] {msg}", flush=True))
+                       progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots)
     ex.save_result(r, args.out / f"{setting}.npz")
     s = ex.summarize(r, args.n_sub)
     summaries.append(s)

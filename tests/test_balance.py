@@ -185,3 +185,22 @@ def test_a_qp_left_unsolved_step_after_step_ends_the_trial(flat):
                        qp=qp_lib.QPSettings(eps_abs=1e-16, eps_rel=1e-16, polish=False))
   r = sim.run_trials(m, robot, Q, V, settings=never)
   assert list(r.outcome) == [sim.Outcome.UNSOLVED] * 2 and list(r.steps) == [3, 3], r
+
+
+def test_queued_trials_match_one_batch(flat):
+  # 6 states through 4 lanes: two wait for a lane; failed ones come back with the next variant.
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 6, seed=7, speed=1.5)
+  s = sim.Settings(max_time=0.15, chunk=25)
+  one = sim.best_of_variants(m, robot, Q, V, settings=s)
+  queued = sim.best_of_variants(m, robot, Q, V, settings=s, slots=4)
+  np.testing.assert_array_equal(queued.outcome, one.outcome)
+  np.testing.assert_array_equal(queued.solved_by, one.solved_by)
+  assert [idx.tolist() for idx, _ in queued.per_variant] == [idx.tolist() for idx, _ in one.per_variant]
+  for (_, a), (_, b) in zip(queued.per_variant, one.per_variant):
+    np.testing.assert_array_equal(a.steps, b.steps)
+    np.testing.assert_allclose(a.max_drift, b.max_drift, rtol=1e-6, atol=1e-9)
+  # the first variant ran on every state; a later one only where all before it failed
+  assert one.per_variant[0][0].tolist() == list(range(6))
+  for j in range(1, len(one.per_variant)):
+    assert set(one.per_variant[j][0]) <= set(np.nonzero(one.solved_by < 0)[0]) | set(np.nonzero(one.solved_by >= j)[0])

@@ -78,7 +78,7 @@ class SettingResult:
 
 
 def run_setting(setting: str, states, sim_settings: sim.Settings = sim.Settings(),
-                variants: Sequence[ctl.Variant] = ctl.VARIANTS, progress=None) -> SettingResult:
+                variants: Sequence[ctl.Variant] = ctl.VARIANTS, progress=None, slots=None) -> SettingResult:
   """Labels ``states`` (a :class:`capjax.balance.sampling.InitialStates`) and runs the controller on them."""
   from capjax.mjx.scenes import load_scene
   scene = SETTINGS[setting]
@@ -88,7 +88,7 @@ def run_setting(setting: str, states, sim_settings: sim.Settings = sim.Settings(
   margins = predict(states.com, states.com_vel, states.points, states.normals, robot.mu, robot.mass, robot.gravity)
   t1 = time.perf_counter()
   gt = sim.best_of_variants(model, robot, np.asarray(states.qpos), np.asarray(states.qvel), variants, sim_settings,
-                            progress=progress)
+                            progress=progress, slots=slots)
   t2 = time.perf_counter()
   runs = []
   for idx, r in gt.per_variant:

@@ -86,7 +86,9 @@ class QPSettings(NamedTuple):
   Where the polish fails, ADMM goes on to a 10x smaller ``eps`` and polishes
   again, up to ``polish_stages`` times (all within ``max_steps``).
   ``polish_warm``: with a warm start, first polish on the warm start's active
-  set, and stop there (0 iterations) where that succeeds.
+  set, and stop there (0 iterations) where that succeeds (also without
+  ``polish``). ``polish_updates``: active-set corrections after a failed
+  polish (see :func:`_polish`).
   """
 
   max_steps: int = 4000
@@ -105,6 +107,7 @@ class QPSettings(NamedTuple):
   polish_refine: int = 3
   polish_stages: int = 3
   polish_warm: bool = True
+  polish_updates: int = 0
 
 
 class _Scaled(NamedTuple):
@@ -190,8 +193,10 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
   def block(st: _State, eps) -> _State:
     rho_v = st.rho * rho_w
     K = S.P + s.sigma * eye + S.A.T @ (rho_v[:, None] * S.A)
-    L = jnp.linalg.cholesky(K)
-    solve = lambda b: jax.scipy.linalg.cho_solve((L, True), b)
+    # The explicit inverse, once per block: the iterations then need only
+    # matrix-vector products, where triangular solves would serialize on a GPU.
+    K_inv = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(K), True), eye)
+    solve = lambda b: K_inv @ b
 
     def it(_, c):
       x, z, y, y_prev = c
@@ -226,7 +231,7 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
   # where the guessed active set was wrong, go on with a 10x tighter eps.
   polished = jnp.zeros((), bool)
   x, y, r_prim, r_dual, status = st0.x, st0.y, st0.r_prim, st0.r_dual, st0.status
-  if s.polish and s.polish_warm and init is not None:
+  if s.polish_warm and init is not None:
     # A control loop's active set rarely changes from one step to the next:
     # the warm start's own active set, polished, often solves the QP outright.
     xp, yp, polished = _polish(S, is_eq, x0, y0, s)
@@ -269,8 +274,9 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   QPs a few percent need hundreds of iterations (near-infeasible ones) while
   most need none (the warm start's active set solves them). So the solve runs
   in ``stages`` of ``(iterations, fraction)``: the first runs every lane for
-  up to its ``iterations``; each later one gathers the lanes still at
-  ``MAX_STEPS`` into a batch of ``ceil(fraction * B)``, continues them from
+  up to its ``iterations`` (polishing only its warm start); each later one
+  gathers the lanes not yet polished (with ``settings.polish``; else the
+  lanes at ``MAX_STEPS``) into a batch of ``ceil(fraction * B)``, continues them from
   where they stopped (warm start: ``x``, ``y``, ``rho``) for up to its
   ``iterations``, and scatters them back; in rounds if more lanes remain than
   fit. The cost then follows the number of hard lanes, and every lane gets
@@ -290,7 +296,9 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   if stages[0][1] != 1.0:
     raise ValueError("the first stage must take every lane (fraction 1)")
   solve = lambda st, w: jax.vmap(lambda P, q, A, l, u, w: solve_qp(P, q, A, l, u, settings=st, init=w))
-  first = settings._replace(max_steps=int(stages[0][0]))
+  # The first stage polishes only the warm start: a lane its ADMM leaves
+  # unpolished is polished at the start of the next stage, among few lanes.
+  first = settings._replace(max_steps=int(stages[0][0]), polish=settings.polish and len(stages) == 1)
   if init is None:
     sol = jax.vmap(lambda P, q, A, l, u: solve_qp(P, q, A, l, u, settings=first))(P, q, A, l, u)
   else:
@@ -310,7 +318,9 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
       sol = jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b, mode="drop"), sol, sub)
       return sol, todo.at[idx].set(False, mode="drop"), r + 1
 
-    todo = active & (sol.status == QPStatus.MAX_STEPS)
+    todo = active & ~sol.polished & (sol.status != QPStatus.PRIMAL_INFEASIBLE)
+    if not settings.polish:
+      todo = todo & (sol.status == QPStatus.MAX_STEPS)
     rounds = math.ceil(B / cap)
     sol, _, _ = jax.lax.while_loop(lambda c, rounds=rounds: jnp.any(c[1]) & (c[2] < rounds), round_,
                                    (sol, todo, jnp.zeros((), jnp.int32)))
@@ -332,33 +342,51 @@ def _polish(S: _Scaled, is_eq, x, y, s: QPSettings):
   would need an LU of ``n + m``), plus a few steps of iterative refinement
   against the exact system. ``ok`` if the result is feasible and its
   multipliers keep their signs: then it satisfies the QP's KKT conditions.
+  Where it is not, up to ``polish_updates`` rounds of a primal-dual active-set
+  update follow (add the violated rows, drop the rows whose multiplier has
+  the wrong sign, solve again), keeping the first result that is ``ok``.
   """
+  n = S.P.shape[0]
+  d = s.polish_delta
+  eye = jnp.eye(n, dtype=S.P.dtype)
   tol_y = 1e-7 * jnp.maximum(1.0, jnp.max(jnp.abs(y)))
+
+  def solve_active(hi, lo):
+    act = hi | lo
+    b = jnp.where(act, jnp.where(hi, S.u, S.l), 0.0)
+    Am = S.A * act[:, None]
+    H = S.P + d * eye + (Am.T @ Am) / d
+    # Triangular solves, not an explicit inverse as in ADMM: H is far too
+    # ill-conditioned (1 / delta) for inv(H) @ b to reach round-off.
+    L = jnp.linalg.cholesky(H)
+
+    def solve(rx, ry):  # the regularized system for a right-hand side (rx, ry)
+      dx = jax.scipy.linalg.cho_solve((L, True), rx + Am.T @ ry / d)
+      return dx, (Am @ dx - ry) / d
+
+    xp, yp = solve(-S.q, b)
+    for _ in range(s.polish_refine):
+      dx, dy = solve(-S.q - S.P @ xp - Am.T @ yp, b - Am @ xp)
+      xp, yp = xp + dx, yp + dy
+    yp = jnp.where(act, yp, 0.0)
+    Ax = S.A @ xp
+    scale = 1e-9 * (1.0 + jnp.max(jnp.abs(Ax)))
+    over, under = Ax > S.u + scale, Ax < S.l - scale
+    wrong = ~is_eq & ((hi & (yp < -tol_y)) | (lo & (yp > tol_y)))
+    finite = jnp.all(jnp.isfinite(xp)) & jnp.all(jnp.isfinite(yp))
+    ok = ~jnp.any(over | under) & ~jnp.any(wrong) & finite
+    # The next guess: violated rows join at the bound they cross, wrong-signed ones leave.
+    return xp, yp, ok, (hi & ~wrong) | over | is_eq, (lo & ~wrong) | under
+
   hi = is_eq | (y > tol_y)
   lo = ~is_eq & (y < -tol_y)
-  act = hi | lo
-  b = jnp.where(act, jnp.where(hi, S.u, S.l), 0.0)
-  Am = S.A * act[:, None]
-  d = s.polish_delta
-  n = S.P.shape[0]
-  H = S.P + d * jnp.eye(n, dtype=S.P.dtype) + (Am.T @ Am) / d
-  L = jnp.linalg.cholesky(H)
-
-  def solve(rx, ry):  # the regularized system for a right-hand side (rx, ry)
-    dx = jax.scipy.linalg.cho_solve((L, True), rx + Am.T @ ry / d)
-    return dx, (Am @ dx - ry) / d
-
-  xp, yp = solve(-S.q, b)
-  for _ in range(s.polish_refine):
-    dx, dy = solve(-S.q - S.P @ xp - Am.T @ yp, b - Am @ xp)
-    xp, yp = xp + dx, yp + dy
-  yp = jnp.where(act, yp, 0.0)
-  Ax = S.A @ xp
-  scale = 1.0 + jnp.max(jnp.abs(Ax))
-  feasible = jnp.all((Ax <= S.u + 1e-9 * scale) & (Ax >= S.l - 1e-9 * scale))
-  signs = jnp.all(jnp.where(is_eq, True, jnp.where(hi, yp >= -tol_y, jnp.where(lo, yp <= tol_y, True))))
-  finite = jnp.all(jnp.isfinite(xp)) & jnp.all(jnp.isfinite(yp))
-  return xp, yp, feasible & signs & finite
+  xp, yp, ok, hi, lo = solve_active(hi, lo)
+  for _ in range(s.polish_updates):
+    xn, yn, okn, hi_n, lo_n = solve_active(hi, lo & ~hi)
+    xp, yp = jnp.where(ok, xp, xn), jnp.where(ok, yp, yn)
+    hi, lo = jnp.where(ok, hi, hi_n), jnp.where(ok, lo, lo_n)
+    ok = ok | okn
+  return xp, yp, ok
 
 
 def qp_cost(P, q, x):

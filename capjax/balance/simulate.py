@@ -18,14 +18,16 @@ contacts hold exactly as long as the QP is feasible. A trial ends
   trial that went on would apply commands that violate the constraints (feet
   that pull on the ground).
 
-:func:`run_trials` advances a batch in jitted chunks of steps and, between
-chunks, drops the trials that have ended, so the cost follows the live ones.
+:func:`run_trials` advances a fixed batch of lanes in jitted chunks of steps
+and, between chunks, gives the lanes of ended trials to queued ones, so the
+cost follows the live trials and one batch size compiles.
 :func:`best_of_variants` is the paper's ground truth: a trial that the first
 controller fails is run again with the second, then the third.
 """
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 import time
@@ -91,8 +93,11 @@ class Settings(NamedTuple):
     qp: the QP solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
       ``eps`` 1e-3 suffices because the polish makes solutions exact where it
       succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5.
-    qp_stages: ``(iterations, fraction of the batch)`` of :func:`~capjax.balance.qp.solve_qp_batch`:
-      every QP gets up to 50 iterations, the hardest eighth up to 450 more.
+    qp_stages: ``(iterations, fraction of the batch)`` of :func:`~capjax.balance.qp.solve_qp_batch`.
+      By default every QP first gets only the polish of the last step's active
+      set with 2 active-set updates (it solved 87% of the mid-trial QPs of 63
+      flat-ground trials), and the rest, gathered a quarter of the batch at a
+      time, up to 500 ADMM iterations.
   """
 
   dt: float = 1e-3
@@ -101,8 +106,8 @@ class Settings(NamedTuple):
   slip: float = 0.1
   max_unsolved: int = 10
   chunk: int = 250
-  qp: qp_lib.QPSettings = qp_lib.QPSettings(eps_abs=1e-3, eps_rel=1e-3)
-  qp_stages: Tuple[Tuple[int, float], ...] = ((50, 1.0), (450, 0.125))
+  qp: qp_lib.QPSettings = qp_lib.QPSettings(eps_abs=1e-3, eps_rel=1e-3, polish_updates=2)
+  qp_stages: Tuple[Tuple[int, float], ...] = ((0, 1.0), (500, 0.25))
   gains: ctl.Gains = ctl.Gains()
 
 
@@ -124,11 +129,10 @@ def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, se
 
 
 def _step(model, template, robot, variant, settings: Settings, t: Trial) -> Trial:
-  """One control step of a batch of trials (leading axis: the trial)."""
-  per_trial = lambda f: jax.vmap(f, in_axes=(0,) * 4)
+  """One control step of a batch of trials (leading axis: the trial; ``variant``: per-trial ``VariantParams``)."""
   terms = jax.vmap(lambda q, v: ctl.dynamics_terms(model, template, robot, q, v))(t.qpos, t.qvel)
-  P, q, A, l, u = per_trial(lambda tm, q, v, r: ctl.balance_qp(tm, q, v, r, robot, variant, settings.gains,
-                                                                settings.dt))(terms, t.qpos, t.qvel, t.ref)
+  P, q, A, l, u = jax.vmap(lambda tm, q, v, r, p: ctl.balance_qp(tm, q, v, r, robot, p, settings.gains, settings.dt))(
+      terms, t.qpos, t.qvel, t.ref, variant)
   # Ended trials (still in the batch until the chunk ends) skip the hard-lane stages.
   sol = qp_lib.solve_qp_batch(P, q, A, l, u, settings=settings.qp, init=t.warm, stages=settings.qp_stages,
                               active=t.outcome == Outcome.RUNNING)
@@ -162,12 +166,16 @@ def _advance_one(settings: Settings, t: Trial, terms: ctl.Terms, cmd: ctl.Comman
 def make_advance(model: mjx.Model, robot: ctl.Robot, settings: Settings = Settings()):
   """A jitted ``advance(trial, variant_params) -> trial`` running ``settings.chunk`` steps of every live trial.
 
-  ``variant_params`` is :meth:`capjax.balance.controller.Variant.params`: data,
-  so the three controllers share one compilation.
+  ``variant_params`` is :meth:`capjax.balance.controller.Variant.params`, or
+  per-trial arrays ``(B,)`` of it: data, so the three controllers share one
+  compilation, and one batch can mix them.
   """
   template = mjx.make_data(model)
 
   def advance(trial: Trial, params: ctl.VariantParams) -> Trial:
+    B = trial.qpos.shape[0]
+    params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,)), params)
+
     def one(_, t):
       new = _step(model, template, robot, params, settings, t)
       live = t.outcome == Outcome.RUNNING
@@ -203,18 +211,28 @@ class Program(NamedTuple):
   Attributes:
     start: ``(qpos (B, nq), qvel (B, nv)) -> Trial``.
     advance: ``(Trial, VariantParams) -> Trial``, ``settings.chunk`` steps (:func:`make_advance`).
+    refill: ``(Trial, qpos, qvel, fill (B,), empty (B,)) -> Trial``: lanes ``fill`` start anew
+      from ``(qpos, qvel)``, lanes ``empty`` are marked ended (they hold no trial).
   """
 
   start: Callable
   advance: Callable
+  refill: Callable
 
 
 def make_program(model: mujoco.MjModel, robot: ctl.Robot, settings: Settings = Settings()) -> Program:
   """Compiles (lazily) the trial program; every variant and batch size reuses it."""
   mx = mjx.put_model(model)
   template = mjx.make_data(mx)
-  return Program(start=jax.jit(lambda q, v: start(mx, template, robot, q, v, settings)),
-                 advance=make_advance(mx, robot, settings))
+  start_fn = lambda q, v: start(mx, template, robot, q, v, settings)
+
+  def refill(trial, qpos, qvel, fill, empty):
+    new = start_fn(qpos, qvel)
+    pick = lambda a, b: jnp.where(fill.reshape(fill.shape + (1,) * (a.ndim - 1)), a, b)
+    trial = jax.tree_util.tree_map(pick, new, trial)
+    return trial._replace(outcome=jnp.where(empty, Outcome.TIMEOUT, trial.outcome).astype(jnp.int32))
+
+  return Program(start=jax.jit(start_fn), advance=make_advance(mx, robot, settings), refill=jax.jit(refill))
 
 
 def _bucket(n: int, smallest: int = 8) -> int:
@@ -224,48 +242,106 @@ def _bucket(n: int, smallest: int = 8) -> int:
   return max(smallest, 3 * p // 4 if 3 * p // 4 >= n else p)
 
 
-def run_trials(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
-               variant: ctl.Variant = ctl.VARIANTS[0], settings: Settings = Settings(),
-               progress: Optional[Callable[[str], None]] = None, dtype=None,
-               program: Optional[Program] = None) -> Trials:
-  """Runs one controller variant from every state ``qpos (B, nq)``, ``qvel (B, nv)`` to its end.
+_SUMMARY = (("outcome", np.int32), ("time", float), ("steps", np.int32), ("unsolved", np.int32),
+            ("qp_iterations", np.int64), ("max_drift", float))
 
-  Between chunks of ``settings.chunk`` steps the ended trials leave the batch
-  (padded to few sizes, see :func:`_bucket`, so few shapes compile). Pass the
-  ``program`` of :func:`make_program` to reuse its compilations across calls.
+
+def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress, dtype, program, chain: bool,
+               slots: Optional[int]):
+  """Runs the trials ``(state, variant)`` through a fixed batch of ``slots`` lanes.
+
+  Between chunks, ended trials leave their lane and queued ones take it (one
+  compiled batch size while the queue lasts, where shrinking batches would
+  compile a new size each time); with ``chain``, a state whose trial did not
+  recover is queued again with the next variant. Once the queue is empty and
+  at most a quarter of the lanes are busy, the batch shrinks (see :func:`_bucket`).
+
+  Returns ``(results, ran, seconds)``: ``results[k]`` is ``(len(variants), B)``
+  per summary field ``k``, ``ran (len(variants), B)`` says which trials ran.
   """
   t0 = time.perf_counter()
   dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
-  start_fn, advance = program or make_program(model, robot, settings)
-  B = qpos.shape[0]
-  out = {k: np.zeros(B, dt) for k, dt in (("outcome", np.int32), ("time", float), ("steps", np.int32),
-                                          ("unsolved", np.int32), ("qp_iterations", np.int64),
-                                          ("max_drift", float))}
+  program = program or make_program(model, robot, settings)
+  B, V = qpos.shape[0], len(variants)
+  out = {k: np.zeros((V, B), dt) for k, dt in _SUMMARY}
+  ran = np.zeros((V, B), bool)
   if B == 0:
-    return Trials(**out, seconds=0.0, variant=variant.name)
-  idx = np.arange(B)
-  size = _bucket(B)
-  pad = lambda x: np.concatenate([x, np.repeat(x[-1:], size - x.shape[0], 0)])
-  trial = start_fn(jnp.asarray(pad(qpos), dtype), jnp.asarray(pad(qvel), dtype))
-  params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), variant.params())
-  while idx.size:
-    trial = advance(trial, params)
+    return out, ran, 0.0
+  table = [v.params() for v in variants]
+  ddq = np.array([float(p.ddq_max) for p in table])
+  line = np.array([float(p.line) for p in table])
+  pending = collections.deque((i, 0) for i in range(B))
+  S = _bucket(min(B, slots or B))
+  lane_state = np.full(S, -1)
+  lane_variant = np.zeros(S, int)
+
+  def fill(trial, lanes):
+    """Puts queued trials into ``lanes`` (free ones), marks the rest of them empty."""
+    q, v = np.repeat(qpos[:1], S, 0), np.repeat(qvel[:1], S, 0)
+    put = np.zeros(S, bool)
+    for lane in lanes:
+      if not pending:
+        break
+      i, j = pending.popleft()
+      lane_state[lane], lane_variant[lane] = i, j
+      q[lane], v[lane] = qpos[i], qvel[i]
+      put[lane] = True
+    empty = np.zeros(S, bool)
+    empty[lanes] = ~put[lanes]
+    lane_state[empty] = -1
+    q, v = jnp.asarray(q, dtype), jnp.asarray(v, dtype)
+    if trial is None:
+      trial = program.start(q, v)
+      put = np.ones(S, bool)
+    return program.refill(trial, q, v, jnp.asarray(put), jnp.asarray(empty))
+
+  trial = fill(None, np.arange(S))
+  while (lane_state >= 0).any():
+    params = ctl.VariantParams(ddq_max=jnp.asarray(ddq[lane_variant], dtype),
+                               line=jnp.asarray(line[lane_variant], dtype))
+    trial = program.advance(trial, params)
     # Only the per-trial summaries come to the host, not the QP warm starts.
-    host = {k: np.asarray(getattr(trial, k))[:idx.size] for k in out}
-    ended = host["outcome"] != Outcome.RUNNING
-    for k in out:
-      out[k][idx[ended]] = host[k][ended]
+    host = {k: np.asarray(getattr(trial, k)) for k, _ in _SUMMARY}
+    busy = lane_state >= 0
+    ended = busy & (host["outcome"] != Outcome.RUNNING)
+    for lane in np.nonzero(ended)[0]:
+      i, j = lane_state[lane], lane_variant[lane]
+      for k, _ in _SUMMARY:
+        out[k][j, i] = host[k][lane]
+      ran[j, i] = True
+      if chain and host["outcome"][lane] != Outcome.RECOVERED and j + 1 < V:
+        pending.append((i, j + 1))
+      lane_state[lane] = -1
     if progress:
-      progress(f"{variant.name}: {int(np.sum(out['outcome'] != 0))}/{B} ended, "
-               f"t = {float(host['time'].max()):.2f} s, {time.perf_counter() - t0:.0f} s wall")
-    keep = np.nonzero(~ended)[0]
-    idx = idx[keep]
-    if not idx.size:
-      break
-    new_size = _bucket(idx.size)
-    sel = np.concatenate([keep, np.repeat(keep[-1:], new_size - keep.size)])
-    trial = jax.tree_util.tree_map(lambda x: x[sel], trial)
-  return Trials(**out, seconds=time.perf_counter() - t0, variant=variant.name)
+      progress(f"{int(ran.sum())} trials ended, {len(pending)} queued, {int((lane_state >= 0).sum())} running "
+               f"in {S} lanes, {time.perf_counter() - t0:.0f} s wall")
+    free = np.nonzero(lane_state < 0)[0]
+    if pending:
+      trial = fill(trial, free)
+    elif (lane_state >= 0).sum() <= S // 4 and S > _bucket(1):
+      keep = np.nonzero(lane_state >= 0)[0]
+      size = _bucket(keep.size)
+      sel = np.concatenate([keep, np.repeat(keep[-1:] if keep.size else [0], size - keep.size)])
+      trial = jax.tree_util.tree_map(lambda x: x[sel], trial)
+      lane_state = np.concatenate([lane_state[keep], np.full(size - keep.size, -1)])
+      lane_variant = np.concatenate([lane_variant[keep], np.zeros(size - keep.size, int)])
+      S = size
+      # Padding lanes are copies of running trials: mark them ended.
+      trial = trial._replace(outcome=jnp.where(jnp.asarray(lane_state < 0), Outcome.TIMEOUT, trial.outcome))
+  return out, ran, time.perf_counter() - t0
+
+
+def run_trials(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
+               variant: ctl.Variant = ctl.VARIANTS[0], settings: Settings = Settings(),
+               progress: Optional[Callable[[str], None]] = None, dtype=None,
+               program: Optional[Program] = None, slots: Optional[int] = None) -> Trials:
+  """Runs one controller variant from every state ``qpos (B, nq)``, ``qvel (B, nv)`` to its end.
+
+  At most ``slots`` trials run at once (default: all); see :func:`_run_queue`.
+  Pass the ``program`` of :func:`make_program` to reuse its compilations across calls.
+  """
+  out, _, seconds = _run_queue(model, robot, qpos, qvel, (variant,), settings, progress, dtype, program, False, slots)
+  return Trials(**{k: v[0] for k, v in out.items()}, seconds=seconds, variant=variant.name)
 
 
 class GroundTruth(NamedTuple):
@@ -286,21 +362,21 @@ class GroundTruth(NamedTuple):
 
 def best_of_variants(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
                      variants: Sequence[ctl.Variant] = ctl.VARIANTS, settings: Settings = Settings(),
-                     progress=None, dtype=None) -> GroundTruth:
-  """Runs ``variants`` in turn, each on the trials that every earlier one failed (Sec. V-A)."""
+                     progress=None, dtype=None, slots: Optional[int] = None) -> GroundTruth:
+  """Runs ``variants`` in turn, each on the trials that every earlier one failed (Sec. V-A).
+
+  All variants share one batch of ``slots`` lanes (default: as many as states):
+  a state that the first variant fails is queued for the second at once.
+  Each variant's :class:`Trials` then reports the whole run's wall time.
+  """
+  out, ran, seconds = _run_queue(model, robot, qpos, qvel, tuple(variants), settings, progress, dtype, None, True,
+                                 slots)
   B = qpos.shape[0]
-  outcome = np.zeros(B, np.int32)
-  solved_by = np.full(B, -1, np.int32)
-  todo = np.arange(B)
-  runs = []
-  program = make_program(model, robot, settings)
-  for i, variant in enumerate(variants):
-    r = run_trials(model, robot, qpos[todo], qvel[todo], variant, settings, progress, dtype, program)
-    runs.append((todo, r))
-    outcome[todo] = r.outcome
-    ok = r.outcome == Outcome.RECOVERED
-    solved_by[todo[ok]] = i
-    todo = todo[~ok]
-    if not todo.size:
-      break
-  return GroundTruth(fell=solved_by < 0, outcome=outcome, solved_by=solved_by, per_variant=tuple(runs))
+  recovered = ran & (out["outcome"] == Outcome.RECOVERED)
+  solved_by = np.where(recovered.any(0), np.argmax(recovered, 0), -1).astype(np.int32)
+  last = np.where(ran.any(0), ran.shape[0] - 1 - np.argmax(ran[::-1], 0), 0)
+  outcome = out["outcome"][last, np.arange(B)].astype(np.int32)
+  runs = tuple((np.nonzero(ran[j])[0], Trials(**{k: v[j][ran[j]] for k, v in out.items()}, seconds=seconds,
+                                               variant=variants[j].name))
+               for j in range(len(variants)) if ran[j].any())
+  return GroundTruth(fell=solved_by < 0, outcome=outcome, solved_by=solved_by, per_variant=runs)
