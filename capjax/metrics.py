@@ -163,8 +163,8 @@ def plot_roc(margins, fell, ax=None, title=None):
   ax.set_xlim(0.0, 1.0)
   ax.set_ylim(0.0, 1.0)
   ax.set_aspect("equal")
-  ax.set_xlabel("false-alarm rate")
-  ax.set_ylabel("detection rate")
+  ax.set_xlabel("false-alarm rate [fraction of non-falls]")
+  ax.set_ylabel("detection rate [fraction of falls]")
   if title is not None:
     ax.set_title(title)
   ax.legend(loc="lower right")

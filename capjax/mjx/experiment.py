@@ -540,7 +540,7 @@ def plot_lead_times(arrays: Dict[str, np.ndarray], ax=None, title=None):
       else:
         ax.plot([], [], lw=lw, ls=ls, color=color, label=label)
   ax.set_xlabel("lead time before the fall [s] (falls warned of)")
-  ax.set_ylabel("falls")
+  ax.set_ylabel("falls [count]")
   ax.set_title(title or "lead time of the warning")
   ax.legend(loc="best", fontsize=8)
   return ax
