@@ -1,0 +1,77 @@
+"""Are the trials that end ``UNSOLVED`` falls? Clarabel on the QP where each one stopped.
+
+  python scripts/balance_unsolved_check.py --scene flat --n 48
+
+Samples pushed states (``capjax.balance.sampling``), runs the standard
+controller on them to the end (``capjax.balance.simulate``), rebuilds the
+controller's QP at the last state of every trial that ended ``UNSOLVED`` (the
+ADMM used its whole budget on 10 steps in a row) and asks Clarabel (float64
+interior point, ``capjax.reference.qp``) whether it is feasible. Prints the
+outcomes and Clarabel's verdicts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from _common import machine  # noqa: E402
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  p.add_argument("--scene", default="flat")
+  p.add_argument("--n", type=int, default=48)
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--max-time", type=float, default=3.0)
+  p.add_argument("--workers", type=int, default=1)
+  args = p.parse_args(argv)
+  import jax
+  jax.config.update("jax_enable_x64", True)
+  import jax.numpy as jnp
+  from mujoco import mjx
+
+  from capjax.balance import controller as ctl
+  from capjax.balance import experiment as ex
+  from capjax.balance import sampling
+  from capjax.balance import simulate as sim
+  from capjax.mjx.scenes import load_scene
+  from capjax.reference.qp import reference_qp
+
+  print(machine(), flush=True)
+  t0 = time.perf_counter()
+  model = load_scene(args.scene)
+  robot = ex.robot_for(model, args.scene)
+  states = sampling.sample_initial_states(args.scene, args.n, seed=args.seed, workers=args.workers)
+  settings = sim.Settings(max_time=args.max_time)
+  program = sim.make_program(model, robot, settings)
+  params = ctl.VARIANTS[0].params()
+  trial = program.start(jnp.asarray(states.qpos), jnp.asarray(states.qvel))
+  while np.any(np.asarray(trial.outcome) == sim.Outcome.RUNNING):
+    trial = program.advance(trial, params)
+  outcome = np.asarray(trial.outcome)
+  print("outcomes:", {o.name: int(np.sum(outcome == o)) for o in sim.Outcome if o != sim.Outcome.RUNNING}, flush=True)
+  mx = mjx.put_model(model)
+  template = mjx.make_data(mx)
+  terms = jax.vmap(lambda q, v: ctl.dynamics_terms(mx, template, robot, q, v))(trial.qpos, trial.qvel)
+  qps = jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, params, settings.gains, settings.dt))(
+      terms, trial.qpos, trial.qvel, trial.ref)
+  for kind in (sim.Outcome.UNSOLVED, sim.Outcome.INFEASIBLE):
+    idx = np.nonzero(outcome == kind)[0]
+    verdicts = collections.Counter(reference_qp(*(np.asarray(a[i]) for a in qps)).status for i in idx)
+    print(f"{kind.name}: {idx.size} trials; Clarabel on the QP at their last state: {dict(verdicts)}; "
+          f"steps {np.asarray(trial.steps)[idx].tolist()}", flush=True)
+  print(f"{time.perf_counter() - t0:.0f} s", flush=True)
+
+
+if __name__ == "__main__":
+  main()
