@@ -841,7 +841,7 @@ def plot_decision(status, *, ax=None, title: Optional[str] = None):
   on_path = set(decision_path(codes[0])) if single else {k for k in pos if total(k) > 0}
   boxes = {}
   for k, text, parent, ss in _TREE:
-    label = text + (f" <- this state" if single and ss and k in on_path else "")
+    label = text + (" <- this state" if single and ss and k in on_path else "")
     label += "" if single else f"\nn = {total(k)}"
     live = k in on_path
     boxes[k] = ax.text(*pos[k], label, ha="center", va="center", fontsize=8, alpha=1.0 if live else 0.4,

@@ -141,7 +141,7 @@ def main(argv=None):
     ex.save_result(r, args.out / f"{setting}.npz")
     s = ex.summarize(r, args.n_sub)
     summaries.append(s)
-    fig = ex.plot_setting(r, args.out / f"paper_roc_{setting}.png", args.n_sub)
+    ex.plot_setting(r, args.out / f"paper_roc_{setting}.png", args.n_sub)
     if args.docs:
       ex.plot_setting(r, ROOT / "docs" / "figures" / f"paper_roc_{setting}.png", args.n_sub)
     print(json.dumps({k: v for k, v in s.items() if k != "variant_runs"}, indent=1), flush=True)
