@@ -193,8 +193,9 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
   def block(st: _State, eps) -> _State:
     rho_v = st.rho * rho_w
     K = S.P + s.sigma * eye + S.A.T @ (rho_v[:, None] * S.A)
-    # The explicit inverse, once per block: the iterations then need only
-    # matrix-vector products, where triangular solves would serialize on a GPU.
+    # The explicit inverse, once per block, so that the iterations are
+    # matrix-vector products; K is well conditioned (sigma and rho regularize
+    # it), unlike the polish's matrix.
     K_inv = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(K), True), eye)
     solve = lambda b: K_inv @ b
 
@@ -299,10 +300,7 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   # The first stage polishes only the warm start: a lane its ADMM leaves
   # unpolished is polished at the start of the next stage, among few lanes.
   first = settings._replace(max_steps=int(stages[0][0]), polish=settings.polish and len(stages) == 1)
-  if init is None:
-    sol = jax.vmap(lambda P, q, A, l, u: solve_qp(P, q, A, l, u, settings=first))(P, q, A, l, u)
-  else:
-    sol = solve(first, init)(P, q, A, l, u, init)
+  sol = solve(first, init)(P, q, A, l, u, init)  # init None: an empty pytree, vmapped as such
   active = jnp.ones(B, bool) if active is None else active
   for iterations, fraction in stages[1:]:
     cap = max(1, min(B, math.ceil(fraction * B)))

@@ -229,10 +229,14 @@ def make_program(model: mujoco.MjModel, robot: ctl.Robot, settings: Settings = S
   def refill(trial, qpos, qvel, fill, empty):
     new = start_fn(qpos, qvel)
     pick = lambda a, b: jnp.where(fill.reshape(fill.shape + (1,) * (a.ndim - 1)), a, b)
-    trial = jax.tree_util.tree_map(pick, new, trial)
-    return trial._replace(outcome=jnp.where(empty, Outcome.TIMEOUT, trial.outcome).astype(jnp.int32))
+    return _mark_empty(jax.tree_util.tree_map(pick, new, trial), empty)
 
   return Program(start=jax.jit(start_fn), advance=make_advance(mx, robot, settings), refill=jax.jit(refill))
+
+
+def _mark_empty(trial: Trial, empty) -> Trial:
+  # A lane that holds no trial counts as ended, so it skips the QP's later stages.
+  return trial._replace(outcome=jnp.where(empty, Outcome.TIMEOUT, trial.outcome).astype(jnp.int32))
 
 
 def _bucket(n: int, smallest: int = 8) -> int:
@@ -291,8 +295,7 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
     lane_state[empty] = -1
     q, v = jnp.asarray(q, dtype), jnp.asarray(v, dtype)
     if trial is None:
-      trial = program.start(q, v)
-      put = np.ones(S, bool)
+      return _mark_empty(program.start(q, v), jnp.asarray(empty))
     return program.refill(trial, q, v, jnp.asarray(put), jnp.asarray(empty))
 
   trial = fill(None, np.arange(S))
@@ -327,7 +330,7 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
       lane_variant = np.concatenate([lane_variant[keep], np.zeros(size - keep.size, int)])
       S = size
       # Padding lanes are copies of running trials: mark them ended.
-      trial = trial._replace(outcome=jnp.where(jnp.asarray(lane_state < 0), Outcome.TIMEOUT, trial.outcome))
+      trial = _mark_empty(trial, jnp.asarray(lane_state < 0))
   return out, ran, time.perf_counter() - t0
 
 
