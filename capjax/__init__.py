@@ -6,12 +6,14 @@ from capjax.baselines import (capture_point, capture_point_margin, convex_hull, 
 from capjax.batching import capturability_chunked
 from capjax.capturability import capturability
 from capjax.cones import concat_contacts, generators, rectangle_contacts, wrench_matrix
+from capjax.sharding import label_sharded
 from capjax.types import (CentroidalState, Config, Contacts, Polygon, PolygonStatus, Result, Status,
                           make_contacts)
 
 __all__ = [
     "capturability",
     "capturability_chunked",
+    "label_sharded",
     "scenarios",
     "baselines",
     "metrics",

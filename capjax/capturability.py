@@ -157,6 +157,16 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   move = step & ~c1_now
   end_now = ~do & (unbounded | infeasible)
   out = jnp.where(do, w.out, jnp.where(end_now, jnp.where(unbounded, _UNBOUNDED, _C2), jnp.where(step, step_out, w.out)))
+  kinds = jnp.where(slot, kind, w.kinds)
+  if is_min:
+    # C1 at the start of a piece: the last piece's breakpoint is where
+    # ddalpha_min reached 0. That coincidence is common (the pyramid's
+    # generator weights at a corner cancel as the horizontal force does), and
+    # there the end moves like the zero of ddalpha_min, not like the
+    # breakpoint: with the data perturbed either way the walk still ends where
+    # ddalpha_min = 0. The replay follows that zero.
+    last = (jnp.arange(w.bases.shape[0]) == w.n_pieces - 1) & step & c1_now & (kinds == _END_BREAK)
+    kinds = jnp.where(last, _END_C1, kinds)
   return w._replace(
       lp=simplex.apply(lp, r, j, do),
       mode=i32(jnp.where(do, mode, jnp.where(step, DUAL, w.mode))),
@@ -171,7 +181,7 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
       n_iter=w.n_iter + 1,
       bases=jnp.where(slot[:, None], lp.basis[None, :], w.bases),
       blocks=jnp.where(slot, block, w.blocks),
-      kinds=jnp.where(slot, kind, w.kinds),
+      kinds=kinds,
   )
 
 
@@ -331,8 +341,9 @@ def _loop_values_jvp(fn, primals, tangents):
 def walk_lp_data(contacts: Contacts, com, v, g_hat):
   """The data of LP (25) along the unit direction ``v``, in units where ``|g| = 1``, moments about ``com``.
 
-  ``min / max ddalpha  s.t.  W f = b0 + alpha b1 + ddalpha a,  f >= 0`` (the
-  equalities are the CoM's Newton-Euler equations with ``ddc = ddalpha v``).
+  ``min / max ddalpha  s.t.  W f + ddalpha a = b0 + alpha b1,  f >= 0`` (the
+  equalities are the CoM's Newton-Euler equations with ``ddc = ddalpha v``;
+  the tableau's columns are ``[W, a]``).
 
   Args:
     contacts: ``(..., K)`` contacts; com, v, g_hat: ``(..., 3)``.
@@ -420,10 +431,16 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   beta_m, gamma_m = jax.vmap(simplex.t_value, in_axes=(0, None))(wm.lp, layout)
   margin_32 = jnp.where(wm.out == _UNBOUNDED, config.max_margin, -g_norm * (beta_m + gamma_m * st.s_min))
 
+  # The main walk's end with the replay's derivatives (values: the loop's).
+  r_alpha, r_dalpha, r_time, r_acc = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d, zero), w,
+                                                lp_walk.t_row, layout, config.max_alpha)
+
   # Stage 5: C3.3, the paper's suggestion: restart from the stop with the
-  # velocity reversed, up to config.max_reversals times.
+  # velocity reversed, up to config.max_reversals times. The restarts start
+  # where the main walk stopped, so their derivatives chain through its replay.
   c33 = stopped & st.done & beyond
-  rev_in = (contacts, com + alpha_zv[:, None] * v, -v, alpha_zv - st.s_max, alpha_zv - st.s_min, w.time, g_hat, g_norm)
+  rev_in = (contacts, com + r_alpha[:, None] * v, -v, alpha_zv - st.s_max, alpha_zv - st.s_min, r_time, g_hat,
+            g_norm_d)
   rev_fn = lambda x, alive: _reversals(*x[:6], alive, *x[6:], ctx, cap, P, config.max_reversals)
   rev = _on_few(c33, rev_fn, rev_in, jax.eval_shape(rev_fn, rev_in, c33))
 
@@ -451,8 +468,6 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   # Derivatives of the main path (C1, C2, C3.1) through the replayed walk;
   # the values stay those of the loop.
   main = ((status == S.C1) | (status == S.C2) | (status == S.C3_1)) & ~back
-  r_alpha, r_dalpha, r_time, r_acc = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d, zero), w,
-                                                lp_walk.t_row, layout, config.max_alpha)
   margin = jnp.where(main, jnp.where(status == S.C3_1, -r_acc, -r_dalpha), margin)
   w = w._replace(alpha=jnp.where(main, r_alpha, w.alpha), dalpha=jnp.where(main, r_dalpha, w.dalpha),
                  time=jnp.where(main, r_time, w.time))
@@ -565,15 +580,12 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
                   n_pieces=i0)
   init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
   sg = jax.lax.stop_gradient
-  z3 = jnp.zeros_like(origin)
-  b0 = jnp.concatenate([-g_hat, z3], -1)
   for _ in range(n_rev):
     c_r, v_r, lo_r, hi_r, live = origin, direction, lo, hi, alive
+    data = walk_lp_data(contacts, c_r, v_r, g_hat)
 
     def walk(_):
-      W = sg(cones.wrench_matrix(contacts, c_r))
-      lp = init(W, sg(-jnp.concatenate([v_r, z3], -1)), sg(b0), sg(jnp.concatenate([z3, jnp.cross(g_hat, v_r)], -1)),
-                0.0, 1.0, ctx.tol)
+      lp = init(*(sg(x) for x in data), 0.0, 1.0, ctx.tol)
       return _run_walk(_new_walk(lp, zero, live, P), sg(g_norm), zero + ctx.max_alpha, True, ctx, cap)
 
     def skip(_):
@@ -583,7 +595,9 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
       return _new_walk(lp, zero, jnp.zeros(B, bool), P)
 
     wr = jax.lax.cond(jnp.any(live), walk, skip, None)
-    az = wr.alpha
+    # The loop's values with the replay's derivatives, as for the main walk
+    # (a restart starts at rest: speed 0, no tangent).
+    az, dz, tz, acc = _walk_path((*data, g_norm, zero, zero), wr, wr.lp.t_row, ctx.layout, ctx.max_alpha)
     tol_a = ctx.tol * (1.0 + jnp.abs(az))
     stop = live & ((wr.out == _STOP) | (wr.out == _UNBOUNDED))
     in_s = stop & (lo_r - tol_a <= az) & (az <= hi_r + tol_a)
@@ -593,13 +607,13 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
     done = in_s | falls | timeout
     end = c_r + az[:, None] * v_r
     code = jnp.where(in_s, _REV_CAPTURABLE, jnp.where(falls, _REV_FALLS, jnp.where(timeout, _REV_TIMEOUT, out.code)))
-    margin = jnp.where(in_s, -wr.acc, jnp.where(falls & ~stop, -wr.dalpha, jnp.where(falls, 0.0, out.margin)))
+    margin = jnp.where(in_s, -acc, jnp.where(falls & ~stop, -dz, jnp.where(falls, 0.0, out.margin)))
     moved = done | over
     out = _Reversal(
         code=code.astype(jnp.int32), margin=margin,
         com=jnp.where(moved[:, None], end, out.com),
-        com_vel=jnp.where(done[:, None], wr.dalpha[:, None] * v_r, out.com_vel),
-        time=out.time + jnp.where(live, wr.time, 0.0),
+        com_vel=jnp.where(done[:, None], dz[:, None] * v_r, out.com_vel),
+        time=out.time + jnp.where(live, tz, 0.0),
         n_pivots=out.n_pivots + jnp.where(live, wr.n_pivots, 0),
         n_pieces=out.n_pieces + jnp.where(live, wr.n_pieces, 0))
     # Overshoot: stopped beyond the far side; reverse again from there.

@@ -36,6 +36,11 @@ def timed(fn):
   return out, time.perf_counter() - t0
 
 
+def qp_stages(text: str):
+  """``"0:1,50:0.25,450:0.04"`` -> ``((0, 1.0), (50, 0.25), (450, 0.04))``: QP stages of ``solve_qp_batch``."""
+  return tuple((int(it), float(frac)) for it, frac in (part.split(":") for part in text.split(",")))
+
+
 def add_study_args(ap, seed: int = 0) -> None:
   """``--seed`` and ``--out`` (the figure's folder), as every study script takes them."""
   ap.add_argument("--seed", type=int, default=seed)

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine  # noqa: E402
+from _common import machine, qp_stages  # noqa: E402
 
 
 def main(argv=None):
@@ -32,6 +32,9 @@ def main(argv=None):
   p.add_argument("--workers", type=int, default=None)
   p.add_argument("--pieces", action="store_true",
                  help="also time the pieces of one step (dynamics terms, QP build, one ADMM block, one polish)")
+  p.add_argument("--qp-stages", type=qp_stages, nargs="+", default=None,
+                 help="QP stage plans (e.g. 0:1,500:0.25 0:1,50:0.25,450:0.04): the trials run the first; "
+                      "--pieces times one whole solve of each on the same QPs (default: Settings().qp_stages)")
   args = p.parse_args(argv)
   import jax
   if not args.float32:
@@ -53,7 +56,8 @@ def main(argv=None):
   print(f"sampled {states.qpos.shape[0]} states in {time.perf_counter() - t0:.1f} s", flush=True)
   mx = mjx.put_model(model)
   q_dtype = dtype = jnp.float32 if args.float32 else jnp.float64
-  settings = sim.Settings(chunk=args.steps)
+  plans = args.qp_stages or [sim.Settings().qp_stages]
+  settings = sim.Settings(chunk=args.steps, qp_stages=plans[0])
   advance = sim.make_advance(mx, robot, settings)
   params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, q_dtype), VARIANTS[0].params())
   template = mjx.make_data(mx)
@@ -73,7 +77,7 @@ def main(argv=None):
     print(f"batch {b}: {b * args.steps / dt:.3g} trial-steps/s ({dt:.2f} s for {args.steps} steps; first chunk "
           f"with compile {t_compile:.1f} s), {iters:.1f} ADMM iterations/step, {live} still running", flush=True)
     if args.pieces:
-      time_pieces(mx, template, robot, settings, params, trial)
+      time_pieces(mx, template, robot, settings, params, trial, plans)
 
 
 def _timed(fn, *args, repeat=5):
@@ -85,8 +89,8 @@ def _timed(fn, *args, repeat=5):
   return (time.perf_counter() - t0) / repeat
 
 
-def time_pieces(mx, template, robot, settings, params, trial):
-  """Milliseconds per call, at the trial batch, of each piece of one control step."""
+def time_pieces(mx, template, robot, settings, params, trial, plans):
+  """Milliseconds per call, at the trial batch, of each piece of one control step (the whole solve per plan)."""
   import jax
   import jax.numpy as jnp
 
@@ -103,19 +107,23 @@ def time_pieces(mx, template, robot, settings, params, trial):
                             polish=False)
   solve = lambda st: jax.jit(jax.vmap(lambda P, q, A, l, u, w: qp_lib.solve_qp(P, q, A, l, u, settings=st, init=w)))
   polish_only = qp_lib.QPSettings(max_steps=0, polish=True, polish_stages=1, eps_abs=1e30, eps_rel=0.0)
-  whole = jax.jit(lambda P, q, A, l, u, w: qp_lib.solve_qp_batch(P, q, A, l, u, settings=s, init=w,
-                                                                   stages=settings.qp_stages))
+  whole = lambda plan: jax.jit(lambda P, q, A, l, u, w: qp_lib.solve_qp_batch(P, q, A, l, u, settings=s, init=w,
+                                                                                stages=plan))
   b = trial.qpos.shape[0]
   out = {"dynamics terms": _timed(terms_fn, trial.qpos, trial.qvel),
          "QP build": _timed(build, terms, trial.qpos, trial.qvel, trial.ref),
          f"ADMM block ({s.check_every} iterations)": _timed(solve(block), P, q, A, l, u, trial.warm),
-         "polish": _timed(solve(polish_only), P, q, A, l, u, trial.warm),
-         "whole QP solve": _timed(whole, P, q, A, l, u, trial.warm)}
-  sol = whole(P, q, A, l, u, trial.warm)
-  its = jnp.asarray(sol.iterations)
+         "polish": _timed(solve(polish_only), P, q, A, l, u, trial.warm)}
   print(f"  pieces at batch {b}: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in out.items()), flush=True)
-  print(f"  whole solve: iterations mean {float(its.mean()):.1f}, max {int(its.max())}, "
-        f"polished {float(jnp.mean(sol.polished)):.2f}", flush=True)
+  for plan in plans:
+    fn = whole(plan)
+    ms = _timed(fn, P, q, A, l, u, trial.warm) * 1e3
+    sol = fn(P, q, A, l, u, trial.warm)
+    its = jnp.asarray(sol.iterations)
+    stages = ",".join(f"{i}:{f:g}" for i, f in plan)
+    print(f"  whole QP solve, stages {stages}: {ms:.2f} ms; iterations mean {float(its.mean()):.1f}, "
+          f"max {int(its.max())}, polished {float(jnp.mean(sol.polished)):.3f}, "
+          f"status counts {np.bincount(np.asarray(sol.status), minlength=4).tolist()}", flush=True)
 
 
 if __name__ == "__main__":

@@ -376,6 +376,10 @@ def parse_args(argv=None):
   return args
 
 
+#: The line after which ``docs/benchmarks.md`` holds sections of other scripts, kept on a rerun.
+OTHER_SECTIONS = "<!-- other benchmarks: kept by scripts/bench_core.py -->"
+
+
 def main(argv=None) -> int:
   args = parse_args(argv)
   if args.worker:
@@ -418,7 +422,11 @@ def main(argv=None) -> int:
   text = report(args, rows, infos, refs, gen_s, pool_n, command, revision)
   text += f"\nTotal benchmark time: {time.perf_counter() - t_start:.0f} s.\n"
   args.out.parent.mkdir(parents=True, exist_ok=True)
-  args.out.write_text(text)
+  # Other scripts' sections (MJX labelling, several devices) follow a marker
+  # line in the same file; a rerun replaces only what comes before it.
+  old = args.out.read_text() if args.out.exists() else ""
+  rest = old[old.index(OTHER_SECTIONS):] if OTHER_SECTIONS in old else ""
+  args.out.write_text(text + ("\n" + rest if rest else ""))
   print(text)
   log(f"wrote {args.out}")
   return 0

@@ -12,6 +12,16 @@ ROC PNG per setting, a JSON summary and the per-state arrays under ``--out``;
 States are sampled on the host with a process pool (``--workers``); on the
 GPU machine they can be sampled beforehand and passed with ``--states DIR``
 (files ``initial_<scene>.npz`` from ``python -m capjax.balance.sampling``).
+
+A run too long for one sitting goes in parts over disjoint states: ``--start K
+--n N`` runs states ``K .. K+N-1`` of the seed's sequence (the sampler's
+states for ``n`` are a prefix of those for a larger ``n``) and saves
+``<setting>_from<K>.npz``; ``--merge`` then reports every part found in
+``--out`` (and in each ``--parts`` folder) as one run per setting:
+
+  python scripts/paper_experiment.py --settings 2_coplanar --start 0 --n 2000      # call 1
+  python scripts/paper_experiment.py --settings 2_coplanar --start 2000 --n 2000   # call 2
+  python scripts/paper_experiment.py --merge --parts out/call1 out/call2 --docs
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine  # noqa: E402
+from _common import machine, qp_stages as _stages  # noqa: E402
 
 START, END = "<!-- paper-experiment:start -->", "<!-- paper-experiment:end -->"
 
@@ -64,6 +74,9 @@ def parse(argv=None):
   p.add_argument("--n-sub", type=int, default=10, help="independent sub-samples for the AUC spread")
   p.add_argument("--deadline", type=float, default=None,
                  help="seconds after which no further setting is started (the report covers those done)")
+  p.add_argument("--start", type=int, default=0, help="index of the first state of this part (see the doc)")
+  p.add_argument("--merge", action="store_true", help="run nothing: report the saved parts as one run per setting")
+  p.add_argument("--parts", type=Path, nargs="*", default=[], help="more folders of saved parts for --merge")
   return p.parse_args(argv)
 
 
@@ -73,7 +86,14 @@ def fmt_pct(x):
 
 def report(summaries, args, seconds, command) -> str:
   lines = [START, "", "## The paper's experiment: ROC curves for 2, 3 and 4 contacts (Sec. V, Fig. 4)", ""]
-  lines += [f"Run: `{command}` on {machine()}, {seconds / 60:.1f} min in all.",
+  if args.merge:
+    devices = sorted({d.strip() for s in summaries for d in s["device"].split(",")})
+    ran = (f"Merged by `{command}` from parts run separately (disjoint states; `--start`) on "
+           f"{', '.join(devices)}; controller time {sum(s['seconds_controller'] for s in summaries) / 60:.1f} min "
+           "in all.")
+  else:
+    ran = f"Run: `{command}` on {machine()}, {seconds / 60:.1f} min in all."
+  lines += [ran,
             "States per setting are pushed random configurations (Sec. V-B, `capjax.balance.sampling`); the ground",
             "truth is the best of the three balance controllers of App. D / Sec. V-A (`capjax.balance`): a fall is an",
             f"infeasible QP, a contact point 10 cm off, or no recovery (`||v|| < 0.01`) within {args.max_time:g} s.",
@@ -102,8 +122,41 @@ def report(summaries, args, seconds, command) -> str:
   return "\n".join(lines)
 
 
-def _stages(text):
-  return tuple((int(it), float(frac)) for it, frac in (part.split(":") for part in text.split(",")))
+def _part_path(out: Path, setting: str, start: int) -> Path:
+  return out / (f"{setting}.npz" if start == 0 else f"{setting}_from{start}.npz")
+
+
+def _saved_parts(folders, setting: str):
+  """The saved parts of ``setting`` in ``folders``, by start index (a later folder's part wins)."""
+  found = {}
+  for folder in folders:
+    for path in sorted(Path(folder).glob(f"{setting}*.npz")):
+      tail = path.stem[len(setting):]
+      if tail == "" or re.fullmatch(r"_from\d+", tail):
+        found[int(tail[5:]) if tail else 0] = path
+  return [found[k] for k in sorted(found)]
+
+
+def _run_part(setting, args, sim_settings, variants):
+  from capjax.balance import experiment as ex
+  from capjax.balance import sampling
+  scene = ex.SETTINGS[setting]
+  path = args.states / f"initial_{scene}.npz" if args.states else None
+  t0 = time.perf_counter()
+  if path and path.exists():
+    states = sampling.load_initial_states(path)
+  else:
+    states = sampling.sample_initial_states(scene, args.start + args.n, seed=args.seed, workers=args.workers)
+  part = slice(args.start, args.start + args.n)
+  states = type(states)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
+                           for k, v in states._asdict().items()})
+  if states.qpos.shape[0] < args.n:
+    raise SystemExit(f"[{setting}] only {states.qpos.shape[0]} states from index {args.start} in {path}")
+  print(f"[{setting}] states {args.start}..{args.start + args.n - 1} in {time.perf_counter() - t0:.1f} s", flush=True)
+  r = ex.run_setting(setting, states, sim_settings, variants,
+                     progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots)
+  ex.save_result(r, _part_path(args.out, setting, args.start))
+  return r
 
 
 def main(argv=None):
@@ -112,7 +165,6 @@ def main(argv=None):
   if not args.float32:
     jax.config.update("jax_enable_x64", True)
   from capjax.balance import experiment as ex
-  from capjax.balance import sampling
   from capjax.balance import simulate as sim
   from capjax.balance.controller import VARIANTS
 
@@ -123,22 +175,18 @@ def main(argv=None):
   t_all = time.perf_counter()
   summaries = []
   for setting in settings:
-    if args.deadline is not None and time.perf_counter() - t_all > args.deadline:
+    if args.merge:
+      paths = _saved_parts([args.out, *args.parts], setting)
+      if not paths:
+        print(f"[{setting}] no saved parts", flush=True)
+        continue
+      r = ex.merge_results([ex.load_result(p) for p in paths])
+      print(f"[{setting}] merged {len(paths)} parts: {r.fell.shape[0]} states", flush=True)
+    elif args.deadline is not None and time.perf_counter() - t_all > args.deadline:
       print(f"[{setting}] skipped: past the deadline of {args.deadline:g} s", flush=True)
       continue
-    scene = ex.SETTINGS[setting]
-    path = args.states / f"initial_{scene}.npz" if args.states else None
-    t0 = time.perf_counter()
-    if path and path.exists():
-      states = sampling.load_initial_states(path)
-      states = type(states)(**{k: (v[:args.n] if isinstance(v, np.ndarray) and v.ndim else v)
-                               for k, v in states._asdict().items()})
     else:
-      states = sampling.sample_initial_states(scene, args.n, seed=args.seed, workers=args.workers)
-    print(f"[{setting}] {states.qpos.shape[0]} states in {time.perf_counter() - t0:.1f} s", flush=True)
-    r = ex.run_setting(setting, states, sim_settings, VARIANTS[:args.variants],
-                       progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots)
-    ex.save_result(r, args.out / f"{setting}.npz")
+      r = _run_part(setting, args, sim_settings, VARIANTS[:args.variants])
     s = ex.summarize(r, args.n_sub)
     summaries.append(s)
     ex.plot_setting(r, args.out / f"paper_roc_{setting}.png", args.n_sub)

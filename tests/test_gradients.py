@@ -7,11 +7,12 @@ discrete path changes within the difference step (a breakpoint or case
 boundary) are recognized by their status and by one-sided differences that
 disagree, and are only checked for finiteness.
 
-Normals and mu are checked for finiteness only: with rectangular contacts
-(four corners with parallel cones) the LP optimum is often degenerate, and the
-margin then has a kink along most directions in the normals (the one-sided
-derivatives differ), so no derivative can match both sides; see README,
-"Differentiability".
+Normals and mu are checked the same way along directions that tilt each
+contact surface as a whole (its four corners together). Where cones are
+parallel (the four corners of a rectangle; with coplanar feet, all of them) the
+LP optimum is often degenerate and the margin has a kink along directions that
+tilt them apart (the one-sided derivatives differ): such states are
+breakpoints, kept out like the others; see README, "Differentiability".
 """
 
 import jax
@@ -80,6 +81,14 @@ def _direction(x, key, inputs=SMOOTH_INPUTS):
           for (k, v), kk in zip(sorted(x.items()), keys)}
 
 
+def _rigid(d, points_per_contact=4):
+  """``d`` with the normals' and mu's tangents of each contact's first corner copied to its other corners."""
+  def per_contact(t):
+    lead = t.reshape(t.shape[0], -1, points_per_contact, *t.shape[2:])[:, :, :1]
+    return jnp.broadcast_to(lead, lead.shape[:2] + (points_per_contact,) + lead.shape[3:]).reshape(t.shape)
+  return dict(d, normals=per_contact(d["normals"]), mu=per_contact(d["mu"]))
+
+
 @pytest.mark.parametrize("setting", list(SETTINGS))
 def test_directional_derivatives_match_central_differences(setting):
   k, coplanar = SETTINGS[setting]
@@ -95,9 +104,13 @@ def test_directional_derivatives_match_central_differences(setting):
   lhs = sum(float(jnp.sum(g[key] * d[key])) for key in x)
   rhs = float(jnp.sum(w * tan["margin"]))
   assert abs(lhs - rhs) <= 1e-8 * (1 + abs(rhs)), (lhs, rhs)
-  # Normals and mu: finite (see the module docstring).
-  dn = _direction(x, jax.random.PRNGKey(10), inputs=("normals", "mu"))
-  _, tan_n = jax.jvp(lambda x: f(x)[0], (x,), (dn,))
+  # Normals and mu, one direction per contact surface (its 4 corners tilt and
+  # change friction together): the same check. With coplanar feet every cone
+  # is parallel to every other, and the margin then has a kink along most
+  # directions that tilt them apart (module docstring): fewer states are kept.
+  dn = _rigid(_direction(x, jax.random.PRNGKey(10), inputs=("normals", "mu")))
+  _, kept_n, tan_n = _check_against_differences(f, x, dn, lambda status: np.isin(status, EXACT))
+  assert kept_n.mean() > (0.65 if coplanar else 0.9), kept_n.mean()
   g = jax.grad(lambda x: jnp.sum(w * f(x)[0]["margin"]))(x)
   for leaf in jax.tree_util.tree_leaves((tan_n, g)):
     assert np.all(np.isfinite(np.asarray(leaf)))
@@ -168,3 +181,54 @@ def test_c32_derivatives_match_central_differences(setting):
   # the margin of C3.2.1 really moves (its derivative is not the old zero)
   c321 = kept & (status == Status.C3_2_1)
   assert np.mean(np.abs(np.asarray(tan["margin"])[c321]) > 1e-6) > 0.9
+
+
+def _hanging(n, seed):
+  """States hanging from a ledge above the CoM, swung sideways: most stop beyond the static interval (C3.3)."""
+  rng = np.random.default_rng(seed)
+  half = rng.uniform(0.05, 0.25, (n, 1, 2))
+  corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1.0]])
+  points = np.concatenate([corners * half, np.repeat(rng.uniform(0.6, 1.4, (n, 1, 1)), 4, 1)], -1)
+  tilt = np.concatenate([0.1 * rng.normal(size=(n, 2)), np.ones((n, 1))], 1)
+  normals = np.repeat((tilt / np.linalg.norm(tilt, axis=1, keepdims=True))[:, None], 4, 1)
+  mu = np.repeat(rng.uniform(0.4, 1.0, (n, 1)), 4, 1)
+  com = np.concatenate([rng.uniform(-0.05, 0.05, (n, 2)), np.zeros((n, 1))], 1)
+  angle, speed = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.3, 2.5, n)
+  vel = np.stack([np.cos(angle) * speed, np.sin(angle) * speed, 0.1 * rng.normal(size=n)], 1)
+  contacts = capjax.Contacts(jnp.asarray(points), jnp.asarray(normals), jnp.asarray(mu), jnp.ones((n, 4), bool))
+  return capjax.CentroidalState(com=jnp.asarray(com), com_vel=jnp.asarray(vel), mass=jnp.full(n, 50.0),
+                                contacts=contacts)
+
+
+def test_c33_restart_derivatives_match_central_differences():
+  # The C3.3 restarts start at rest where the main walk stopped: their
+  # derivatives chain the restart's replayed walk onto the main walk's.
+  n = 500
+  state = _hanging(n, seed=0)
+  x = _inputs(state)
+  f = _fn(state.contacts.mask)
+  d = _direction(x, jax.random.PRNGKey(1))
+  rev = lambda status: np.isin(status, (Status.C3_3_CAPTURABLE, Status.C3_3_NOT_CAPTURABLE))
+  status, kept, tan = _check_against_differences(f, x, d, rev)
+  assert np.sum(status == Status.C3_3_CAPTURABLE) >= 150, np.bincount(status)
+  assert kept.sum() >= 0.9 * rev(status).sum(), (kept.sum(), rev(status).sum())
+  settled = kept & (status == Status.C3_3_CAPTURABLE)
+  assert np.mean(np.abs(np.asarray(tan["margin"])[settled]) > 1e-6) > 0.9  # not the old zero
+  w = jax.random.normal(jax.random.PRNGKey(2), (n,))
+  g = jax.grad(lambda x: jnp.sum(w * f(x)[0]["margin"]))(x)
+  lhs = sum(float(jnp.sum(g[key] * d[key])) for key in x)
+  rhs = float(jnp.sum(w * tan["margin"]))
+  assert abs(lhs - rhs) <= 1e-8 * (1 + abs(rhs)), (lhs, rhs)
+
+
+def test_c33_margin_derivative_closed_form():
+  """Hanging from a ledge 1 m up with mu = 1 (test_scenes): margin g (a - 0.1), a = -0.1 + sqrt(0.01 + d^2 / g)."""
+  g_ = 9.81
+  ledge = capjax.make_contacts(jnp.array([[-0.1, -0.1, 1.0], [0.1, -0.1, 1.0], [0.1, 0.1, 1.0], [-0.1, 0.1, 1.0]]),
+                               jnp.tile(jnp.array([0.0, 0.0, 1.0]), (4, 1)), 1.0)
+  res = lambda d: capjax.capturability(jnp.zeros(3), jnp.array([d, 0.0, 0.0]), ledge)
+  assert int(res(1.0).status) == Status.C3_3_CAPTURABLE
+  root = np.sqrt(0.01 + 1.0 / g_)
+  np.testing.assert_allclose(float(jax.grad(lambda d: res(d).margin)(1.0)), 1.0 / root, rtol=1e-9)
+  # final x = 0.2 - a
+  np.testing.assert_allclose(float(jax.grad(lambda d: res(d).final_com[0])(1.0)), -1.0 / (g_ * root), rtol=1e-9)

@@ -41,3 +41,38 @@ def test_experiment_runs_every_setting(tmp_path):
       assert runs[1]["trials"] == 3 - runs[0]["outcomes"]["RECOVERED"]
   report = (out / "report.md").read_text()
   assert "paper-experiment:start" in report and "4_contacts" in report
+
+
+def _fake_part(n, seed, device):
+  """A :class:`SettingResult` of ``n`` made-up trials (no simulation), as a part of one long run."""
+  rng = np.random.default_rng(seed)
+  fell = rng.random(n) < 0.5
+  solved_by = np.where(fell, -1, rng.integers(0, 2, n)).astype(np.int32)
+  outcome = np.where(fell, int(sim.Outcome.INFEASIBLE), int(sim.Outcome.RECOVERED)).astype(np.int32)
+  margins = {k: rng.normal(size=n) - fell for k in ex.PREDICTORS}
+  recovered0 = int(np.sum(solved_by == 0))
+  runs = [{"variant": "standard", "trials": n, "seconds": 1.0, "outcomes": {"RECOVERED": recovered0},
+           "qp_unsolved_steps": 1, "steps": 10 * n, "mean_qp_iterations": 2.0, "max_drift": 0.1},
+          {"variant": "straight_line", "trials": n - recovered0, "seconds": 1.0,
+           "outcomes": {"RECOVERED": n - recovered0 - int(fell.sum())}, "qp_unsolved_steps": 0,
+           "steps": 5 * n, "mean_qp_iterations": 4.0, "max_drift": 0.3}]
+  return ex.SettingResult(setting="2_coplanar", scene="flat", margins=margins, fell=fell, outcome=outcome,
+                          solved_by=solved_by, variant_runs=runs, seconds_predict=0.5, seconds_controller=2.0,
+                          device=device)
+
+
+def test_parts_merge_into_one_run(tmp_path):
+  a, b = _fake_part(40, 1, "H100"), _fake_part(25, 2, "H200")
+  out, more = tmp_path / "a", tmp_path / "b"
+  ex.save_result(a, out / "2_coplanar.npz")
+  ex.save_result(b, more / "2_coplanar_from40.npz")
+  ex.save_result(_fake_part(7, 3, "x"), out / "2_coplanar_other.npz")  # not a part: ignored
+  m = ex.merge_results([ex.load_result(out / "2_coplanar.npz"), ex.load_result(more / "2_coplanar_from40.npz")])
+  np.testing.assert_array_equal(m.fell, np.concatenate([a.fell, b.fell]))
+  np.testing.assert_array_equal(m.margins["capjax"], np.concatenate([a.margins["capjax"], b.margins["capjax"]]))
+  assert [v["trials"] for v in m.variant_runs] == [65, a.variant_runs[1]["trials"] + b.variant_runs[1]["trials"]]
+  assert m.variant_runs[0]["mean_qp_iterations"] == 2.0 and m.device == "H100, H200"
+  _script().main(["--merge", "--settings", "2_coplanar", "--out", str(out), "--parts", str(more)])
+  s = json.loads((out / "summary.json").read_text())[0]
+  assert s["states"] == 65 and s["falls"] == int(a.fell.sum() + b.fell.sum())
+  assert "Merged by" in (out / "report.md").read_text()

@@ -170,9 +170,62 @@ def plot_setting(r: SettingResult, path: Path, n_sub: int = 10) -> Path:
 
 
 def save_result(r: SettingResult, path: Path) -> Path:
-  """The per-state arrays of a setting as ``.npz`` (margins, fell, outcome, solved_by)."""
+  """The per-state arrays of a setting as ``.npz`` (margins, fell, outcome, solved_by), its summary as ``.json``.
+
+  :func:`load_result` reads both back.
+  """
   path.parent.mkdir(parents=True, exist_ok=True)
   np.savez_compressed(path, fell=r.fell, outcome=r.outcome, solved_by=r.solved_by,
                       **{"margin_" + k: v for k, v in r.margins.items()})
   (path.with_suffix(".json")).write_text(json.dumps(summarize(r), indent=1))
   return path
+
+
+def load_result(path: Path) -> SettingResult:
+  """The :class:`SettingResult` that :func:`save_result` wrote to ``path`` (``.npz`` and its ``.json``)."""
+  path = Path(path)
+  with np.load(path) as z:
+    arrays = {k: z[k] for k in z.files}
+  s = json.loads(path.with_suffix(".json").read_text())
+  margins = {k[len("margin_"):]: v for k, v in arrays.items() if k.startswith("margin_")}
+  return SettingResult(setting=s["setting"], scene=s["scene"], margins=margins, fell=arrays["fell"],
+                       outcome=arrays["outcome"], solved_by=arrays["solved_by"], variant_runs=s["variant_runs"],
+                       seconds_predict=s["seconds_predict"], seconds_controller=s["seconds_controller"],
+                       device=s["device"])
+
+
+def merge_results(parts: Sequence[SettingResult]) -> SettingResult:
+  """One setting's parts, run separately on disjoint states, as one result (arrays in the parts' order).
+
+  A run of 10,000 trials does not fit one device call, so it is run in parts
+  (``scripts/paper_experiment.py --start``) and merged: per-variant counts and
+  seconds add up; ``device`` lists the distinct devices.
+  """
+  if not parts:
+    raise ValueError("no parts to merge")
+  if len({p.setting for p in parts}) != 1:
+    raise ValueError(f"parts of different settings: {sorted({p.setting for p in parts})}")
+  cat = lambda xs: np.concatenate(list(xs))
+  runs: Dict[str, dict] = {}
+  for p in parts:
+    for v in p.variant_runs:
+      acc = runs.setdefault(v["variant"], {"variant": v["variant"], "trials": 0, "seconds": 0.0, "outcomes": {},
+                                           "qp_unsolved_steps": 0, "steps": 0, "qp_iterations": 0.0, "max_drift": 0.0})
+      acc["trials"] += v["trials"]
+      acc["seconds"] += v["seconds"]
+      acc["qp_unsolved_steps"] += v["qp_unsolved_steps"]
+      acc["steps"] += v["steps"]
+      acc["qp_iterations"] += v["mean_qp_iterations"] * v["steps"]
+      acc["max_drift"] = max(acc["max_drift"], v["max_drift"])
+      for k, c in v["outcomes"].items():
+        acc["outcomes"][k] = acc["outcomes"].get(k, 0) + c
+  for acc in runs.values():
+    acc["mean_qp_iterations"] = acc.pop("qp_iterations") / max(acc["steps"], 1)
+  order = [v["variant"] for v in max(parts, key=lambda p: len(p.variant_runs)).variant_runs]
+  return SettingResult(setting=parts[0].setting, scene=parts[0].scene,
+                       margins={k: cat(p.margins[k] for p in parts) for k in parts[0].margins},
+                       fell=cat(p.fell for p in parts), outcome=cat(p.outcome for p in parts),
+                       solved_by=cat(p.solved_by for p in parts), variant_runs=[runs[k] for k in order],
+                       seconds_predict=sum(p.seconds_predict for p in parts),
+                       seconds_controller=sum(p.seconds_controller for p in parts),
+                       device=", ".join(sorted({p.device for p in parts})))
