@@ -761,6 +761,8 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
     if x.ndim < 2 or x.shape[-1] != 3:
       raise ValueError(f"contacts.{name} must have shape (..., K, 3), got {x.shape}")
   k = contacts.points.shape[-2]
+  if k == 0:
+    raise ValueError("contacts must hold at least one point slot (K >= 1); mask unused slots instead")
   if contacts.normals.shape[-2] != k or contacts.mu.shape[-1:] != (k,) or contacts.mask.shape[-1:] != (k,):
     raise ValueError(f"contacts fields disagree on K: points {contacts.points.shape}, normals "
                      f"{contacts.normals.shape}, mu {contacts.mu.shape}, mask {contacts.mask.shape}")
@@ -788,5 +790,11 @@ def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batc
   c = Contacts(points=bc(contacts.points, (k, 3)), normals=bc(contacts.normals, (k, 3)), mu=bc(contacts.mu, (k,)),
                mask=bc(contacts.mask, (k,)),
                tangents=None if contacts.tangents is None else bc(contacts.tangents, (k, 3)))
+  if flat == 0:
+    # An empty batch: an empty result of the right shapes (the engine's reshapes need a state).
+    one = lambda x: jnp.zeros((1,) + x.shape[1:], x.dtype)
+    shapes = jax.eval_shape(lambda *a: _capturability_flat(*a, config), one(bc(com, (3,))), one(bc(com_vel, (3,))),
+                            jax.tree_util.tree_map(one, c), one(bc(gravity, (3,))), one(bc(mass, ())))
+    return jax.tree_util.tree_map(lambda x: jnp.zeros(batch + x.shape[1:], x.dtype), shapes)
   res = _capturability_flat(bc(com, (3,)), bc(com_vel, (3,)), c, bc(gravity, (3,)), bc(mass, ()), config)
   return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

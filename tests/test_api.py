@@ -143,3 +143,13 @@ def test_grad_of_margin_matches_finite_differences(testdata, s):
       assert abs(fd - gc[i, k]) <= 1e-5 * max(1.0, abs(fd)), (i, k, float(fd), float(gc[i, k]))
       checked += 1
   assert checked >= 30
+
+
+def test_empty_batch_and_no_contact_slots():
+  feet = capjax.rectangle_contacts(jnp.zeros(3), jnp.eye(3))
+  empty = jax.tree_util.tree_map(lambda x: jnp.zeros((0,) + x.shape, x.dtype), feet)
+  r = capjax.capturability(jnp.zeros((0, 3)), jnp.zeros((0, 3)), empty)
+  assert r.margin.shape == (0,) and r.final_com.shape == (0, 3) and r.status.shape == (0,)
+  assert capjax.capturability(jnp.zeros((2, 0, 3)), jnp.zeros((2, 0, 3)), feet).margin.shape == (2, 0)
+  with pytest.raises(ValueError, match="at least one point"):
+    capjax.capturability(jnp.zeros(3), jnp.zeros(3), capjax.make_contacts(jnp.zeros((0, 3)), jnp.zeros((0, 3)), 0.5))
