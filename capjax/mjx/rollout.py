@@ -112,6 +112,14 @@ def push_basis(model: mujoco.MjModel, qpos: Optional[np.ndarray] = None) -> Push
                    contact_local=np.array(local).reshape(-1, 3), contact_world=np.array(world).reshape(-1, 3))
 
 
+def contact_slide(basis: PushBasis, data) -> jax.Array:
+  """``()`` the largest displacement [m] of the start's contact points (``basis``) in ``data``'s kinematics."""
+  body = jnp.asarray(basis.contact_body)
+  local = jnp.asarray(basis.contact_local, data.xpos.dtype)
+  pts = data.xpos[body] + jnp.einsum("pij,pj->pi", data.xmat[body], local)
+  return jnp.max(jnp.linalg.norm(pts - jnp.asarray(basis.contact_world, pts.dtype), axis=-1), initial=0.0)
+
+
 def sample_pushes(key: jax.Array, basis: PushBasis, n: int, max_com_speed: float = 1.0,
                   joint_velocity_limits: Optional[np.ndarray] = None,
                   actuated_dofs: Optional[np.ndarray] = None, min_com_speed: float = 0.0) -> jax.Array:
@@ -189,15 +197,11 @@ def make_rollout(model: mujoco.MjModel, n_steps: int, *, controller: Optional[Co
   mx = mjx.put_model(model)
   template = mjx.make_data(mx)
   root = bridge.root_body(model)
-  body, local = jnp.asarray(basis.contact_body), jnp.asarray(basis.contact_local)
-  world0 = jnp.asarray(basis.contact_world)
   target = jnp.asarray(q0)
 
   def record(d):
     state, dropped = bridge.centroidal_state(mx, d, max_contacts=max_contacts, margin=margin, return_dropped=True)
-    pts = d.xpos[body] + jnp.einsum("pij,pj->pi", d.xmat[body], local)
-    slide = jnp.max(jnp.linalg.norm(pts - world0, axis=-1), initial=0.0)
-    return state, dropped, d.xpos[root, 2], slide
+    return state, dropped, d.xpos[root, 2], contact_slide(basis, d)
 
   def step(d):
     # One-step-old qfrc_bias (from the previous step's forward pass) is what a real

@@ -181,10 +181,7 @@ class PushRecoveryEnv:
     return jnp.where(jnp.isfinite(obs), obs, 0.0)
 
   def _metrics(self, data, finite) -> Dict[str, jax.Array]:
-    body = jnp.asarray(self._basis.contact_body)
-    local = jnp.asarray(self._basis.contact_local, data.qpos.dtype)
-    pts = data.xpos[body] + jnp.einsum("pij,pj->pi", data.xmat[body], local)
-    slide = jnp.max(jnp.linalg.norm(pts - jnp.asarray(self._basis.contact_world, pts.dtype), axis=-1), initial=0.0)
+    slide = rollout.contact_slide(self._basis, data)
     height = data.qpos[2]
     fell = ~finite | (slide > self.slide_limit) | (height < self.min_base_height)
     return {"pelvis_height": jnp.where(finite, height, 0.0), "slide": jnp.where(finite, slide, 0.0),
