@@ -63,7 +63,7 @@ class _Walk(NamedTuple):
   n_pieces: jax.Array
   n_iter: jax.Array
   # The walk's discrete path, replayed differentiably (see _replay_walk):
-  bases: jax.Array  # (P, 6) int32 basis of each integrated piece
+  bases: jax.Array  # (P, m) int32 basis of each integrated piece (m = 6, or 7 with a flywheel)
   blocks: jax.Array  # (P,) int32 row whose basic value ends the piece
   kinds: jax.Array  # (P,) int32 how the piece ended: _END_*
 
@@ -85,7 +85,7 @@ class _Static(NamedTuple):
   degen: jax.Array
   n_pivots: jax.Array
   n_iter: jax.Array
-  basis_min: jax.Array  # (6,) the optimal basis where s_min was read (for its derivative)
+  basis_min: jax.Array  # (m,) the optimal basis where s_min was read (for its derivative)
   t_row_min: jax.Array  # the row of alpha in it
 
 
@@ -199,7 +199,7 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   lo = s.sigma > 0
   bound = jnp.where(pc.done & lp.has_t, beta_n, jnp.where(lo, -ctx.max_alpha, ctx.max_alpha))
   flip = p2_end & lo
-  T = lp.T.at[simplex.ROW_D2].multiply(jnp.where(flip, -1.0, 1.0))
+  T = lp.T.at[lay.row_d2].multiply(jnp.where(flip, -1.0, 1.0))
   do = pc.found & ~p1_end
   lp2 = simplex.apply(lp._replace(T=T), pc.r, pc.j, do)
   done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo)
@@ -225,7 +225,7 @@ def _new_walk(lp, speed, running, max_pieces) -> _Walk:
   rec = jnp.zeros(speed.shape + (max_pieces,), jnp.int32)
   return _Walk(lp=lp, mode=i0 + PRIMAL1, alpha=z, dalpha=speed, time=z, acc=z, degen=i0,
                out=jnp.where(running, _RUN, _C1).astype(jnp.int32), n_pivots=i0, n_pieces=i0, n_iter=i0,
-               bases=jnp.zeros(speed.shape + (max_pieces, simplex.N_ROWS), jnp.int32), blocks=rec, kinds=rec)
+               bases=jnp.zeros(speed.shape + (max_pieces, lp.basis.shape[-1]), jnp.int32), blocks=rec, kinds=rec)
 
 
 def _replay_walk(W, a, b0, b1, g_norm, speed, target, w: _Walk, t_row, layout: simplex.Layout, max_alpha, is_min):
@@ -291,7 +291,7 @@ def _replay_batch(data, aux, layout, max_alpha, is_min):
 
 def _tableau_columns(W, a):
   """The constraint columns ``[W, a, I]`` of a tableau (one state), artificials last."""
-  return jnp.concatenate([W, a[:, None], jnp.eye(simplex.N_ROWS, dtype=W.dtype)], axis=1)
+  return jnp.concatenate([W, a[:, None], jnp.eye(W.shape[0], dtype=W.dtype)], axis=1)
 
 
 def _basic_solution(M, rhs, basis):
@@ -302,16 +302,17 @@ def _basic_solution(M, rhs, basis):
   """
   Bk = M[:, basis]
   ok = jax.lax.stop_gradient(jnp.abs(jnp.linalg.det(Bk)) > 1e-30)
-  return jnp.linalg.solve(jnp.where(ok, Bk, jnp.eye(simplex.N_ROWS, dtype=M.dtype)), rhs), ok
+  return jnp.linalg.solve(jnp.where(ok, Bk, jnp.eye(M.shape[0], dtype=M.dtype)), rhs), ok
 
 
-def _s_min_and_margin_32(W, a_static, a_walk, b0, b1, g_norm, basis_s, t_row_s, basis_w, t_row_w):
+def _s_min_and_margin_32(W_static, W, a_static, a_walk, b0, b1, g_norm, basis_s, t_row_s, basis_w, t_row_w):
   """``(s_min, -ddalpha_min(s_min))`` of one state from the two final bases (C3.2.1).
 
   ``s_min`` is the static LP's optimal ``t`` on the basis where it was read; the
   margin is the walk LP's ``-(beta + gamma s_min)`` on stage 4's repaired basis.
+  (``W_static`` is ``W`` without the flywheel, where there is one.)
   """
-  s_min = _basic_solution(_tableau_columns(W, a_static), b0, basis_s)[0][t_row_s]
+  s_min = _basic_solution(_tableau_columns(W_static, a_static), b0, basis_s)[0][t_row_s]
   x, _ = _basic_solution(_tableau_columns(W, a_walk), jnp.stack([b0, b1], axis=1), basis_w)
   return s_min, -g_norm * (x[t_row_w, 0] + x[t_row_w, 1] * s_min)
 
@@ -338,29 +339,54 @@ def _loop_values_jvp(fn, primals, tangents):
   return out, tan
 
 
-def walk_lp_data(contacts: Contacts, com, v, g_hat):
+def walk_lp_data(contacts: Contacts, com, v, g_hat, flywheel=None):
   """The data of LP (25) along the unit direction ``v``, in units where ``|g| = 1``, moments about ``com``.
 
   ``min / max ddalpha  s.t.  W f + ddalpha a = b0 + alpha b1,  f >= 0`` (the
   equalities are the CoM's Newton-Euler equations with ``ddc = ddalpha v``;
   the tableau's columns are ``[W, a]``).
 
+  With ``flywheel`` (``(...)``: the bound on each component of the angular
+  momentum's rate, over ``m |g|``, in m), the moment rows may also take a rate
+  ``sum_j mu_j r_j`` over the 8 vertices ``r_j`` of that box, and a 7th row
+  ``sum_j mu_j + s = 1`` (``mu, s >= 0``) makes it any point of the box.
+
   Args:
-    contacts: ``(..., K)`` contacts; com, v, g_hat: ``(..., 3)``.
+    contacts: ``(..., K)`` contacts; com, v, g_hat: ``(..., 3)``; flywheel: ``(...)`` or None.
 
   Returns:
-    ``(W (..., 6, 4K), a (..., 6), b0 (..., 6), b1 (..., 6))``.
+    ``(W (..., m, n), a (..., m), b0 (..., m), b1 (..., m))``: ``m, n = 6, 4K``,
+    or ``7, 4K + 9`` with a flywheel (its 8 vertices and the slack last).
   """
   z3 = jnp.zeros_like(v)
-  return (cones.wrench_matrix(contacts, com), -jnp.concatenate([v, z3], -1), jnp.concatenate([-g_hat, z3], -1),
-          jnp.concatenate([z3, jnp.cross(g_hat, v)], -1))
+  W, a = cones.wrench_matrix(contacts, com), -jnp.concatenate([v, z3], -1)
+  b0, b1 = jnp.concatenate([-g_hat, z3], -1), jnp.concatenate([z3, jnp.cross(g_hat, v)], -1)
+  if flywheel is None:
+    return W, a, b0, b1
+  dt = W.dtype
+  corners = jnp.asarray([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dt).T  # (3, 8)
+  fw = jnp.asarray(flywheel, dt)[..., None, None]
+  batch = W.shape[:-2]
+  cols = jnp.concatenate([jnp.zeros(batch + (3, 9), dt),
+                          jnp.concatenate([fw * corners, jnp.zeros(batch + (3, 1), dt)], -1)], -2)  # (..., 6, 9)
+  row = jnp.concatenate([jnp.zeros(batch + (1, W.shape[-1]), dt), jnp.ones(batch + (1, 9), dt)], -1)
+  W7 = jnp.concatenate([jnp.concatenate([W, cols], -1), row], -2)
+  one, zero = jnp.ones(batch + (1,), dt), jnp.zeros(batch + (1,), dt)
+  return W7, jnp.concatenate([a, zero], -1), jnp.concatenate([b0, one], -1), jnp.concatenate([b1, zero], -1)
 
 
-def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Config) -> Result:
+def _without_flywheel(W, K: int):
+  """``W`` of :func:`walk_lp_data` with the flywheel's rates set to 0 (its columns then only fill the 7th row)."""
+  return W.at[..., 3:6, 4 * K:].set(0.0) if W.shape[-2] > simplex.N_ROWS else W
+
+
+def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, config: Config) -> Result:
   """Judges a flat batch ``(B, ...)`` of states."""
   dt = com.dtype
   tol = config.tol(dt)
-  layout = simplex.Layout(4 * contacts.points.shape[-2])
+  K = contacts.points.shape[-2]
+  has_fw = config.angular_momentum_rate_max > 0
+  layout = simplex.Layout(4 * K + 9, simplex.N_ROWS + 1) if has_fw else simplex.Layout(4 * K)
   ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after)
   cap = config.max_iterations
   P = config.max_pieces
@@ -372,10 +398,13 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   zero_vel = speed <= config.zero_velocity_tol
   ex = jnp.array([1.0, 0.0, 0.0], dt)
   v = jnp.where(zero_vel[:, None], ex, com_vel / jnp.where(zero_vel, 1.0, speed)[:, None])
-  W_d, a_walk_d, b0_d, b1_d = walk_lp_data(contacts, com, v, g_hat)
+  flywheel = config.angular_momentum_rate_max / (mass * g_norm) if has_fw else None
+  W_d, a_walk_d, b0_d, b1_d = walk_lp_data(contacts, com, v, g_hat, flywheel)
+  W_static_d = _without_flywheel(W_d, K)
   # The loops only decide the discrete path: no derivatives through pivots.
   sg = jax.lax.stop_gradient
   W, b0, b1, a_walk, g_norm_d, speed_d = sg(W_d), sg(b0_d), sg(b1_d), sg(a_walk_d), g_norm, speed
+  W_static = sg(W_static_d)
   g_norm, speed = sg(g_norm), sg(speed)
   init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
   B = com.shape[0]
@@ -393,7 +422,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
 
   def static_stage(_):
     a_static = jnp.where(zero_vel[:, None], 0.0, -b1)
-    lp = init(W, a_static, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)
+    lp = init(W_static, a_static, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)
     i0 = jnp.zeros(B, jnp.int32)
     s = _Static(lp=lp, mode=i0 + PRIMAL1, sigma=jnp.ones(B, dt), s_min=zero, s_max=zero,
                 feasible=jnp.zeros(B, bool), done=~need_static, degen=i0, n_pivots=i0, n_iter=i0,
@@ -440,7 +469,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   # where the main walk stopped, so their derivatives chain through its replay.
   c33 = stopped & st.done & beyond
   rev_in = (contacts, com + r_alpha[:, None] * v, -v, alpha_zv - st.s_max, alpha_zv - st.s_min, r_time, g_hat,
-            g_norm_d)
+            g_norm_d, flywheel)
   rev_fn = lambda x, alive: _reversals(*x[:6], alive, *x[6:], ctx, cap, P, config.max_reversals)
   rev = _on_few(c33, rev_fn, rev_in, jax.eval_shape(rev_fn, rev_in, c33))
 
@@ -475,7 +504,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, invalid, config: Con
   # replayed up to it, and C3.2.1's margin on stage 4's basis.
   a_static_d = jnp.where(zero_vel[:, None], 0.0, -b1_d)
   s_min, margin_32_d = _loop_values(
-      _c32_path, (st.s_min, margin_32), (W_d, a_static_d, a_walk_d, b0_d, b1_d, g_norm_d),
+      _c32_path, (st.s_min, margin_32), (W_static_d, W_d, a_static_d, a_walk_d, b0_d, b1_d, g_norm_d),
       (st.basis_min, st.t_row_min, wm.lp.basis, wm.lp.t_row))
   b_alpha, b_dalpha, b_time, _ = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d, s_min), wb, wb.lp.t_row,
                                             layout, config.max_alpha, False)
@@ -556,7 +585,8 @@ class _Reversal(NamedTuple):
   n_pieces: jax.Array
 
 
-def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, ctx: _Ctx, cap, P, n_rev) -> _Reversal:
+def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, flywheel, ctx: _Ctx, cap, P,
+               n_rev) -> _Reversal:
   """Restarts a stop beyond the static interval with the velocity reversed (C3.3).
 
   At such a stop every feasible acceleration points back towards the interval
@@ -570,6 +600,7 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
     origin, direction: ``(B, 3)`` the stop and the reversed direction.
     lo, hi: ``(B,)`` the static interval in the reversed line's coordinate.
     time: ``(B,)`` time already elapsed; alive: ``(B,)`` states in C3.3.
+    flywheel: ``(B,)`` or None, as in :func:`walk_lp_data`.
   """
   B = origin.shape[0]
   dt = origin.dtype
@@ -582,7 +613,7 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
   sg = jax.lax.stop_gradient
   for _ in range(n_rev):
     c_r, v_r, lo_r, hi_r, live = origin, direction, lo, hi, alive
-    data = walk_lp_data(contacts, c_r, v_r, g_hat)
+    data = walk_lp_data(contacts, c_r, v_r, g_hat, flywheel)
 
     def walk(_):
       lp = init(*(sg(x) for x in data), 0.0, 1.0, ctx.tol)
@@ -590,8 +621,8 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
 
     def skip(_):
       n = ctx.layout.n_cols
-      lp = simplex.LP(T=jnp.zeros((B, simplex.ROW_D2 + 1, n), dt), basis=jnp.zeros((B, simplex.N_ROWS), jnp.int32),
-                      t_row=i0, has_t=jnp.zeros(B, bool))
+      lp = simplex.LP(T=jnp.zeros((B, ctx.layout.row_d2 + 1, n), dt),
+                      basis=jnp.zeros((B, ctx.layout.n_rows), jnp.int32), t_row=i0, has_t=jnp.zeros(B, bool))
       return _new_walk(lp, zero, jnp.zeros(B, bool), P)
 
     wr = jax.lax.cond(jnp.any(live), walk, skip, None)
@@ -685,9 +716,10 @@ def _capturability_flat(com, com_vel, contacts, gravity, mass, config):
   invalid, com, com_vel, contacts = _invalid(com, com_vel, contacts, gravity)
   # The verdict does not depend on the mass, but a non-positive one is a bug upstream.
   invalid = invalid | ~(jnp.isfinite(mass) & (mass > 0))
+  mass = jnp.where(invalid, 1.0, mass)  # the flywheel's bound divides by it
   gravity = jnp.where(jnp.isfinite(gravity), gravity, jnp.array([0.0, 0.0, -9.81], gravity.dtype))
   solve = functools.partial(_solve_batch, config=config)
-  args = (com, com_vel, contacts, gravity, invalid)
+  args = (com, com_vel, contacts, gravity, mass, invalid)
   return map_chunks(solve, args, config.chunk())
 
 
@@ -728,7 +760,8 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
       ``com_vel``, ``contacts`` and ``mass`` come from it).
     com_vel: ``(..., 3)`` CoM velocities [m/s].
     contacts: :class:`Contacts` with leading dims ``...`` (or broadcastable).
-    mass: ``(...)`` total mass [kg]; the verdict does not depend on it.
+    mass: ``(...)`` total mass [kg]; the verdict does not depend on it, except
+      with ``Config.angular_momentum_rate_max`` (then it is required).
     gravity: ``(3,)`` or ``(..., 3)`` gravity acceleration [m/s^2].
     config: static engine settings.
 
@@ -741,6 +774,11 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
     com, com_vel, contacts, mass = state.com, state.com_vel, state.contacts, state.mass
   if com_vel is None or contacts is None:
     raise TypeError("capturability needs com, com_vel and contacts (or one CentroidalState)")
+  if not (config.angular_momentum_rate_max >= 0 and np.isfinite(config.angular_momentum_rate_max)):
+    raise ValueError(f"Config.angular_momentum_rate_max must be finite and >= 0, got "
+                     f"{config.angular_momentum_rate_max}")
+  if config.angular_momentum_rate_max > 0 and mass is None:
+    raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
   com = jnp.asarray(com)
   for name, x in (("com", com), ("com_vel", com_vel), ("contacts.points", contacts.points),
                   ("contacts.normals", contacts.normals), ("contacts.mu", contacts.mu)):

@@ -40,15 +40,20 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-N_ROWS = 6  # equality rows: force (3) and moment (3)
-ROW_D1 = 6  # phase-1 reduced costs
-ROW_D2 = 7  # phase-2 reduced costs
+N_ROWS = 6  # the paper's equality rows: force (3) and moment (3)
+ROW_D1 = 6  # phase-1 reduced costs (of a 6-row tableau; Layout.row_d1 in general)
+ROW_D2 = 7  # phase-2 reduced costs (Layout.row_d2)
 
 
 class Layout(NamedTuple):
-  """Column bookkeeping of a tableau for ``n_lam`` generator columns (static)."""
+  """Column and row bookkeeping of a tableau for ``n_lam`` nonnegative columns and ``n_rows`` equalities (static).
+
+  ``n_rows`` is 6 for the paper's LPs; the flywheel option of
+  :class:`capjax.Config` adds a 7th (its columns are among the ``n_lam``).
+  """
 
   n_lam: int
+  n_rows: int = N_ROWS
 
   @property
   def col_t(self) -> int:
@@ -60,29 +65,37 @@ class Layout(NamedTuple):
 
   @property
   def col_rhs0(self) -> int:
-    return self.n_lam + 7
+    return self.n_lam + 1 + self.n_rows
 
   @property
   def col_rhs1(self) -> int:
-    return self.n_lam + 8
+    return self.n_lam + 2 + self.n_rows
 
   @property
   def n_cols(self) -> int:
-    return self.n_lam + 9
+    return self.n_lam + 3 + self.n_rows
+
+  @property
+  def row_d1(self) -> int:  # phase-1 reduced costs
+    return self.n_rows
+
+  @property
+  def row_d2(self) -> int:  # phase-2 reduced costs
+    return self.n_rows + 1
 
   def is_lam(self):
     return jnp.arange(self.n_cols) < self.n_lam
 
   def is_art_index(self, j):
-    return (j >= self.col_art) & (j < self.col_art + N_ROWS)
+    return (j >= self.col_art) & (j < self.col_art + self.n_rows)
 
 
 class LP(NamedTuple):
   """The simplex state of one LP.
 
   Attributes:
-    T: ``(8, N + 9)`` tableau (see the module docstring).
-    basis: ``(6,)`` int32 column index basic in each row.
+    T: ``(m + 2, N + m + 3)`` tableau for ``m`` equality rows (see the module docstring; ``m = 6`` there).
+    basis: ``(m,)`` int32 column index basic in each row.
     t_row: int32 row where ``t`` is basic (meaningful only if ``has_t``).
     has_t: bool, ``t`` is in the basis (False when its column vanishes).
   """
@@ -110,7 +123,7 @@ def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True) -> jax.Array:
 
 def rhs(T: jax.Array, layout: Layout, theta: jax.Array) -> jax.Array:
   """Basic values ``x_B(theta) = B^-1 (b0 + theta b1)``, ``(6,)``."""
-  return T[:N_ROWS, layout.col_rhs0] + theta * T[:N_ROWS, layout.col_rhs1]
+  return T[:layout.n_rows, layout.col_rhs0] + theta * T[:layout.n_rows, layout.col_rhs1]
 
 
 def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
@@ -123,36 +136,37 @@ def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
   decides feasibility.
 
   Args:
-    W: ``(6, N)``; a, b0, b1: ``(6,)``; theta0, sigma: scalars.
+    W: ``(m, N)``; a, b0, b1: ``(m,)`` (``m = 6``, or 7 with a flywheel); theta0, sigma: scalars.
   """
   n = W.shape[1]
-  layout = Layout(n)
+  layout = Layout(n, W.shape[0])
+  m = layout.n_rows
   dt = W.dtype
-  T = jnp.concatenate([W, a[:, None], jnp.eye(N_ROWS, dtype=dt), b0[:, None], b1[:, None]], axis=1)
+  T = jnp.concatenate([W, a[:, None], jnp.eye(m, dtype=dt), b0[:, None], b1[:, None]], axis=1)
   T = jnp.concatenate([T, jnp.zeros((2, layout.n_cols), dt)], axis=0)
-  basis = layout.col_art + jnp.arange(N_ROWS, dtype=jnp.int32)
+  basis = layout.col_art + jnp.arange(m, dtype=jnp.int32)
   r = jnp.argmax(jnp.abs(a)).astype(jnp.int32)
   has_t = jnp.abs(a[r]) > tol
   T = pivot(T, r, layout.col_t, has_t)
-  basis = jnp.where(has_t & (jnp.arange(N_ROWS) == r), layout.col_t, basis).astype(jnp.int32)
+  basis = jnp.where(has_t & (jnp.arange(m) == r), layout.col_t, basis).astype(jnp.int32)
   # Flip rows (except t's) with negative rhs; their artificial column is e_i,
   # so flipping the artificial's sign with the row keeps it +e_i.
   x = rhs(T, layout, theta0)
-  is_t_row = has_t & (jnp.arange(N_ROWS) == r)
+  is_t_row = has_t & (jnp.arange(m) == r)
   s = jnp.where(is_t_row | (x >= 0), 1.0, -1.0).astype(dt)
-  T = T.at[:N_ROWS].multiply(s[:, None])
-  art_cols = layout.col_art + jnp.arange(N_ROWS)
-  T = T.at[jnp.arange(N_ROWS), art_cols].set(jnp.where(is_t_row, T[jnp.arange(N_ROWS), art_cols], 1.0))
+  T = T.at[:m].multiply(s[:, None])
+  art_cols = layout.col_art + jnp.arange(m)
+  T = T.at[jnp.arange(m), art_cols].set(jnp.where(is_t_row, T[jnp.arange(m), art_cols], 1.0))
   # Phase-1 costs: 1 on the artificials of the non-t rows.
   c1 = jnp.zeros(layout.n_cols, dt).at[art_cols].set(jnp.where(is_t_row, 0.0, 1.0))
   cb1 = jnp.where(is_t_row, 0.0, 1.0).astype(dt)
-  d1 = c1 - cb1 @ T[:N_ROWS]
+  d1 = c1 - cb1 @ T[:m]
   # Phase-2 costs: sigma on t, which is basic in row r.
   c2 = jnp.zeros(layout.n_cols, dt).at[layout.col_t].set(sigma)
   cb2 = jnp.where(is_t_row, sigma, 0.0).astype(dt)
-  d2 = c2 - cb2 @ T[:N_ROWS]
+  d2 = c2 - cb2 @ T[:m]
   # The rhs entries of the cost rows are objective values we never read.
-  T = T.at[ROW_D1].set(d1).at[ROW_D2].set(d2)
+  T = T.at[layout.row_d1].set(d1).at[layout.row_d2].set(d2)
   return LP(T=T, basis=basis, t_row=r, has_t=has_t)
 
 
@@ -208,14 +222,14 @@ def _min_ratio(ratio, cand, magnitude, order, bland, tol):
 def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
   """Primal simplex pricing and ratio test, on phase-1 costs where ``phase1`` holds."""
   T = lp.T
-  d = jnp.where(phase1, T[ROW_D1], T[ROW_D2])
+  d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
   elig = layout.is_lam() & (d < -tol)
   any_in = jnp.any(elig)
   j_dantzig = jnp.argmin(jnp.where(elig, d, jnp.inf)).astype(jnp.int32)
   j = jnp.where(bland, _first(elig), j_dantzig)
-  col = T[:N_ROWS, j]
+  col = T[:layout.n_rows, j]
   x = jnp.maximum(rhs(T, layout, theta), 0.0)
-  rows = jnp.arange(N_ROWS)
+  rows = jnp.arange(layout.n_rows)
   not_t = ~(lp.has_t & (rows == lp.t_row))
   art_basic = layout.is_art_index(lp.basis)
   ptol = pivot_tol(col, not_t, tol)
@@ -244,10 +258,10 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   if it is nonzero at ``theta + eps``; it must move back to 0 from either side.
   """
   T = lp.T
-  x0 = T[:N_ROWS, layout.col_rhs0]
-  x1 = T[:N_ROWS, layout.col_rhs1]
+  x0 = T[:layout.n_rows, layout.col_rhs0]
+  x1 = T[:layout.n_rows, layout.col_rhs1]
   x = x0 + theta * x1
-  rows = jnp.arange(N_ROWS)
+  rows = jnp.arange(layout.n_rows)
   not_t = ~(lp.has_t & (rows == lp.t_row))
   art = layout.is_art_index(lp.basis)
   now_neg = x < -tol
@@ -267,7 +281,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   r = jnp.where(bland, r_bland, r_dantzig)
   any_out = jnp.any(violated)
   row = T[r] * s[r]
-  d = jnp.maximum(T[ROW_D2], 0.0)
+  d = jnp.maximum(T[layout.row_d2], 0.0)
   elig = layout.is_lam() & (row < -pivot_tol(row, layout.is_lam(), tol))
   ratio = d / jnp.where(elig, -row, 1.0)
   j, rmin = _min_ratio(ratio, elig, jnp.abs(row), jnp.arange(layout.n_cols), bland, tol)
@@ -285,7 +299,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
 def apply(lp: LP, choice_r, choice_j, do) -> LP:
   """Pivots where ``do`` holds and records the new basic column."""
   T = pivot(lp.T, choice_r, choice_j, do)
-  basis = jnp.where(do & (jnp.arange(N_ROWS) == choice_r), choice_j, lp.basis).astype(jnp.int32)
+  basis = jnp.where(do & (jnp.arange(lp.basis.shape[0]) == choice_r), choice_j, lp.basis).astype(jnp.int32)
   return lp._replace(T=T, basis=basis)
 
 
@@ -307,9 +321,9 @@ def piece_end(lp: LP, layout: Layout, theta, tol, max_theta):
   hits 0 (eq. 29), and the blocking row (``-1`` if none: ``max_theta``).
   """
   T = lp.T
-  x0 = T[:N_ROWS, layout.col_rhs0]
-  x1 = T[:N_ROWS, layout.col_rhs1]
-  rows = jnp.arange(N_ROWS)
+  x0 = T[:layout.n_rows, layout.col_rhs0]
+  x1 = T[:layout.n_rows, layout.col_rhs1]
+  rows = jnp.arange(layout.n_rows)
   not_t = ~(lp.has_t & (rows == lp.t_row))
   art = layout.is_art_index(lp.basis)
   dec = not_t & jnp.where(art, jnp.abs(x1) > tol, x1 < -tol)

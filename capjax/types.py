@@ -199,6 +199,14 @@ class Config:
     chunk_size: states per sequential chunk of a large batch. ``None``: 256 on
       CPU (small chunks keep the loop's data in cache, measured best there) and
       2**20 on accelerators (which want wide batches; the cap bounds memory).
+    angular_momentum_rate_max: beyond the paper: a bound [N m] on each
+      component of the rate of change of the centroidal angular momentum
+      while the CoM decelerates (a flywheel, the extension the paper's
+      Sec. V-D and VI call for). 0 (default) is the paper's model, constant
+      angular momentum. The bound enters each LP (25) as 8 columns, the
+      vertices of the box of rates, and a 7th row that makes their weights a
+      convex combination; the static interval keeps the paper's LP, since a
+      flywheel cannot hold a torque at rest forever. Needs ``mass``.
 
   The defaults are the ones tests and benchmarks use.
   """
@@ -212,6 +220,7 @@ class Config:
   max_alpha: float = 1e6
   bland_after: int = 4
   chunk_size: Optional[int] = None
+  angular_momentum_rate_max: float = 0.0
 
   def chunk(self) -> int:
     """The chunk size in force on the default backend."""

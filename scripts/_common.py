@@ -1,9 +1,10 @@
-"""Helpers the scripts share: the CPU model, the machine line and a blocking timer."""
+"""Helpers the scripts share: the CPU model, the machine line, a blocking timer, a docs section rewriter."""
 
 from __future__ import annotations
 
 import os
 import platform
+import re
 import time
 from pathlib import Path
 
@@ -64,3 +65,14 @@ def save_figure(fig, path: Path, title: str) -> Path:
   fig.savefig(path, dpi=120)
   print(f"\nfigure: {path}")
   return path
+
+
+def replace_section(doc: Path, start: str, end: str, text: str) -> None:
+  """Puts ``text`` (which begins with ``start`` and ends with ``end``) in place of that section of ``doc``,
+  or appends it where there is none."""
+  old = doc.read_text() if doc.exists() else ""
+  if start in old:
+    new = re.sub(re.escape(start) + ".*?" + re.escape(end), lambda _: text, old, flags=re.S)
+  else:
+    new = old.rstrip() + "\n\n" + text + "\n"
+  doc.write_text(new)

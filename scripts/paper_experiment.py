@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine, qp_stages as _stages  # noqa: E402
+from _common import machine, qp_stages as _stages, replace_section  # noqa: E402
 
 START, END = "<!-- paper-experiment:start -->", "<!-- paper-experiment:end -->"
 
@@ -200,13 +200,7 @@ def main(argv=None):
   (args.out / "summary.json").write_text(json.dumps(summaries, indent=1))
   (args.out / "report.md").write_text(text + "\n")
   if args.docs:
-    doc = ROOT / "docs" / "results.md"
-    old = doc.read_text() if doc.exists() else ""
-    if START in old:
-      new = re.sub(re.escape(START) + ".*?" + re.escape(END), lambda _: text, old, flags=re.S)
-    else:
-      new = old.rstrip() + "\n\n" + text + "\n"
-    doc.write_text(new)
+    replace_section(ROOT / "docs" / "results.md", START, END, text)
   print(text)
 
 

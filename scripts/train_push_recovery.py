@@ -58,6 +58,8 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
   ap.add_argument("--tiny", action="store_true", help="the tiny preset (CPU smoke run)")
   ap.add_argument("--out", default="out/rl", help="folder of summary.json and summary.md")
   ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (each trains both variants)")
+  ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS),
+                  help="which trainings to run (e.g. one per process, to run them side by side)")
   ap.add_argument("--test-seed", type=int, default=12345, help="seed of the fixed test pushes")
   ap.add_argument("--iterations", type=int, help="PPO iterations (budget: iterations x num-envs x unroll)")
   ap.add_argument("--num-envs", type=int)
@@ -127,8 +129,9 @@ def markdown(summary: Dict[str, Any]) -> str:
     e = run["test"]
     lines.append(f"| {run['variant']} | {run['seed']} | {e['fall_rate']:.3f} | {e['falls']} ({e['falls_by_slide']} / "
                  f"{e['falls_by_pelvis_height']}) | {e['mean_return']:.2f} | {run['train_seconds']:.1f} |")
+  rate = lambda x: "not run" if x is None else f"{x:.3f}"
   lines += ["", "Mean test fall rate over seeds: " + ", ".join(
-      f"{v} {summary['mean_fall_rate'][v]:.3f}" for v in VARIANTS) + ".", ""]
+      f"{v} {rate(summary['mean_fall_rate'][v])}" for v in VARIANTS) + ".", ""]
   lines.append("Test returns are each policy's own reward (the capjax variant's includes its capjax term), "
                "so only the fall rates compare across variants.")
   return "\n".join(lines) + "\n"
@@ -165,14 +168,31 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
   cfg = rl.PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll, num_iterations=args.iterations,
                      update_epochs=args.epochs, num_minibatches=args.minibatches, learning_rate=args.lr,
                      hidden=tuple(args.hidden))
-  trainers = {v: rl.PPO(envs[v], cfg) for v in VARIANTS}
+  trainers = {v: rl.PPO(envs[v], cfg) for v in args.variants}
   test_keys = jax.random.split(jax.random.PRNGKey(args.test_seed), args.n_test)
   evalsum = lambda ev: evaluation_summary(ev, base.slide_limit, base.min_base_height)
+
+  settings = {k: getattr(args, k) for k in ("seeds", "test_seed", "iterations", "num_envs", "unroll", "epochs",
+                                            "minibatches", "hidden", "lr", "episode_steps", "eval_steps", "n_test",
+                                            "push_min", "push_max", "n_frames", "capjax_reward_scale", "patience",
+                                            "threshold", "max_reversals", "float64", "tiny", "variants")}
+  settings["env_steps"] = cfg.num_iterations * cfg.env_steps_per_iteration
+  command = " ".join(["python scripts/train_push_recovery.py"] + (sys.argv[1:] if argv is None else list(argv)))
+
+  def write_summary(runs, pd_only):
+    # A variant with no finished run yet has no mean (None).
+    mean_rate = {v: (float(np.mean(r)) if (r := [x["test"]["fall_rate"] for x in runs if x["variant"] == v])
+                     else None) for v in VARIANTS}
+    summary = {"command": command, "machine": machine, "device_kind": dev.device_kind, "settings": settings,
+               "pd_only": pd_only, "runs": runs, "mean_fall_rate": mean_rate}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    (out / "summary.md").write_text(markdown(summary))
+    return summary
 
   runs = []
   pd_only = None
   for seed in args.seeds:
-    for variant in VARIANTS:
+    for variant in args.variants:
       trainer = trainers[variant]
       t0 = time.perf_counter()
       progress = lambda it, lg: log(f"[{variant} seed {seed}] iteration {it}: reward {lg['reward']:.3f}, "
@@ -191,24 +211,17 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                    "observation_size": int(envs[variant].observation_size),
                    "test_push_speed": [float(x) for x in ev["push_speed"]],
                    "test_fell": [bool(x) for x in ev["fell"]]})
-      if pd_only is None and variant == "height_only":
+      if pd_only is None:  # the zero residual of the first trained policy's network
         ev0 = trainer.evaluate(ppo_lib.zero_policy(res.params), res.normalizer, test_keys, args.eval_steps)
         pd_only = evalsum(ev0)
         pd_only["test_fell"] = [bool(x) for x in ev0["fell"]]
         log(f"[PD controller alone] test fall rate {pd_only['fall_rate']:.3f}")
+      # Written after every run: a run cut short by a time limit still leaves the finished ones.
+      summary = write_summary(runs, pd_only)
 
-  mean_rate = {v: float(np.mean([r["test"]["fall_rate"] for r in runs if r["variant"] == v])) for v in VARIANTS}
-  settings = {k: getattr(args, k) for k in ("seeds", "test_seed", "iterations", "num_envs", "unroll", "epochs",
-                                            "minibatches", "hidden", "lr", "episode_steps", "eval_steps", "n_test",
-                                            "push_min", "push_max", "n_frames", "capjax_reward_scale", "patience",
-                                            "threshold", "max_reversals", "float64", "tiny")}
-  settings["env_steps"] = cfg.num_iterations * cfg.env_steps_per_iteration
-  command = " ".join(["python scripts/train_push_recovery.py"] + (sys.argv[1:] if argv is None else list(argv)))
-  summary = {"command": command, "machine": machine, "device_kind": dev.device_kind, "settings": settings,
-             "pd_only": pd_only, "runs": runs, "mean_fall_rate": mean_rate}
-  (out / "summary.json").write_text(json.dumps(summary, indent=1))
-  (out / "summary.md").write_text(markdown(summary))
-  log("mean test fall rate: " + ", ".join(f"{v} {mean_rate[v]:.3f}" for v in VARIANTS)
+  mean_rate = summary["mean_fall_rate"]
+  log("mean test fall rate: " + ", ".join(f"{v} {'not run' if mean_rate[v] is None else round(mean_rate[v], 3)}"
+                                         for v in VARIANTS)
       + f"; PD alone {pd_only['fall_rate']:.3f}; wrote {out / 'summary.json'} and {out / 'summary.md'}")
   return summary
 

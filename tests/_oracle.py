@@ -11,17 +11,19 @@ import numpy as np
 def _one(args):
   from capjax.reference import reference_capturability
 
-  com, vel, pts, nrm, mu, mask = args
-  r = reference_capturability(com, vel, pts[mask], nrm[mask], mu[mask])
+  com, vel, pts, nrm, mu, mask, mass, rate = args
+  r = reference_capturability(com, vel, pts[mask], nrm[mask], mu[mask], mass=mass, angular_momentum_rate_max=rate)
   return r.status, r.capturable, r.margin, r.alpha_end, r.dalpha_end, r.stop_time
 
 
-def run_reference(com, com_vel, points, normals, mu, mask=None, processes=None):
+def run_reference(com, com_vel, points, normals, mu, mask=None, processes=None, mass=1.0,
+                  angular_momentum_rate_max=0.0):
   """Reference results for a batch: dict of arrays (status as strings)."""
   com, com_vel, points, normals, mu = map(np.asarray, (com, com_vel, points, normals, mu))
   mask = np.ones(points.shape[:2], bool) if mask is None else np.asarray(mask)
   mu = np.broadcast_to(mu, points.shape[:2])
-  jobs = [(com[i], com_vel[i], points[i], normals[i], mu[i], mask[i]) for i in range(len(com))]
+  jobs = [(com[i], com_vel[i], points[i], normals[i], mu[i], mask[i], mass, angular_momentum_rate_max)
+          for i in range(len(com))]
   processes = processes or min(os.cpu_count() or 1, 4)
   if processes > 1 and len(jobs) > 50:
     with mp.get_context("spawn").Pool(processes) as pool:

@@ -45,3 +45,14 @@ def pytest_runtest_logreport(report):
       f.write(f"failed {report.nodeid}\n")
     if report.when == "teardown":
       f.write(f"done {report.nodeid}\n")
+
+
+def load_script(name: str):
+  """The module of ``scripts/<name>.py`` (scripts are not a package), for end-to-end tests."""
+  import importlib.util
+  from pathlib import Path
+  path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+  spec = importlib.util.spec_from_file_location(name, path)
+  mod = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(mod)
+  return mod

@@ -204,3 +204,153 @@ def test_queued_trials_match_one_batch(flat):
   assert one.per_variant[0][0].tolist() == list(range(6))
   for j in range(1, len(one.per_variant)):
     assert set(one.per_variant[j][0]) <= set(np.nonzero(one.solved_by < 0)[0]) | set(np.nonzero(one.solved_by >= j)[0])
+
+
+# --- the analysis variants (Sec. V-D) ---------------------------------------------------------------------------
+
+
+def test_centroidal_angular_momentum_matches_mujoco(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 5, seed=8, posture=0.3, speed=2.0)
+  Q[:, 3:7] = np.array([0.9, 0.1, -0.3, 0.2]) / np.linalg.norm([0.9, 0.1, -0.3, 0.2])  # a tilted base
+  V += np.random.default_rng(9).normal(size=V.shape)  # any velocity, not only contact-preserving ones
+  T = terms(jnp.asarray(Q), jnp.asarray(V))
+  d = mujoco.MjData(m)
+  for i in range(Q.shape[0]):
+    d.qpos[:], d.qvel[:] = Q[i], V[i]
+    mujoco.mj_forward(m, d)
+    mujoco.mj_subtreeVel(m, d)
+    L = ctl.centroidal_angular_momentum(T.M[i], jnp.asarray(Q[i]), jnp.asarray(V[i]), T.com[i])
+    np.testing.assert_allclose(np.asarray(L), d.subtree_angmom[robot.root], rtol=1e-9, atol=1e-9)
+
+
+def test_zero_angular_momentum_velocity_keeps_the_com_velocity_and_the_contacts(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 6, seed=10, posture=0.3, speed=2.0)
+  T = terms(jnp.asarray(Q), jnp.asarray(V))
+  V0 = jax.vmap(lambda t, q, v: ctl.zero_angular_momentum_velocity(t, q, v, robot))(T, jnp.asarray(Q), jnp.asarray(V))
+  T0 = terms(jnp.asarray(Q), V0)
+  L = jax.vmap(lambda t, q, v: ctl.centroidal_angular_momentum(t.M, q, v, t.com))(T0, jnp.asarray(Q), V0)
+  L_before = jax.vmap(lambda t, q, v: ctl.centroidal_angular_momentum(t.M, q, v, t.com))(
+      T, jnp.asarray(Q), jnp.asarray(V))
+  assert np.abs(np.asarray(L_before)).max() > 1.0  # the test has something to remove
+  np.testing.assert_allclose(np.asarray(L), 0.0, atol=1e-9)
+  np.testing.assert_allclose(np.asarray(T0.com_vel), np.asarray(T.com_vel), atol=1e-12)
+  np.testing.assert_allclose(np.einsum("bij,bj->bi", np.asarray(T0.J), np.asarray(V0)), 0.0, atol=1e-9)
+
+
+def _analysis_qps(flat, n, seed, variant):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, n, seed=seed, speed=2.0)
+  T = terms(jnp.asarray(Q), jnp.asarray(V))
+  line = T.com_vel / jnp.linalg.norm(T.com_vel, axis=-1, keepdims=True)
+  ref = ctl.Reference(q_posture=jnp.asarray(Q[:, 7:] + 0.05), points0=T.points, com0=T.com, line=line)
+  build = jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, variant, ctl.Gains(), 1e-3, True))
+  return T, build(T, jnp.asarray(Q), jnp.asarray(V), ref), line
+
+
+@pytest.mark.parametrize("variant", ctl.ANALYSIS_VARIANTS, ids=lambda v: v.name)
+def test_analysis_variant_qps_match_clarabel_and_hold_their_constraints(flat, variant):
+  m, mx, robot, q0, terms = flat
+  n = 6
+  T, (P, q, A, l, u), line = _analysis_qps(flat, n, 11, variant)
+  # Tight: where the polish fails (1 in 3 with the zero-angular-momentum rows),
+  # ADMM's default 1e-3 leaves the cost 1e-3 off.
+  tight = qp_lib.QPSettings(eps_abs=1e-6, eps_rel=1e-6, max_steps=20000)
+  sol = jax.vmap(lambda *a: qp_lib.solve_qp(*a, settings=tight))(P, q, A, l, u)
+  assert np.all(np.asarray(sol.status) == qp_lib.QPStatus.SOLVED), variant.name
+  cmd = jax.vmap(lambda t, s: ctl.command(t, s, robot))(T, sol)
+  for j in range(n):
+    args = [np.asarray(x[j]) for x in (P, q, A, l, u)]
+    r = reference_qp(*args, free_above=1e5)
+    assert r.status == "solved"
+    x = np.asarray(sol.x[j])
+    assert abs(0.5 * x @ args[0] @ x + args[1] @ x - r.cost) <= 1e-4 * (1.0 + abs(r.cost)), variant.name
+    F = np.asarray(cmd.forces[j])
+    c = np.asarray(T.com[j])
+    L_rate = np.cross(np.asarray(T.points[j]) - c, F).sum(0)
+    ddc = robot.gravity + F.sum(0) / robot.mass
+    across = ddc - (ddc @ np.asarray(line[j])) * np.asarray(line[j])
+    if variant.zero_angular_momentum:
+      assert np.abs(L_rate).max() <= 1e-3 * robot.mass, L_rate
+    if variant.straight_path:
+      assert np.abs(across).max() <= 1e-4, across
+    tau = np.asarray(cmd.tau[j])
+    if variant.torque_limits:
+      assert np.all(np.abs(tau) <= robot.tau_max + 1e-2)
+  # the switched-on rows bind: without them, the same states rotate and accelerate across the line
+  if variant.needs_centroidal_rows:
+    _, (P, q, A, l, u), _ = _analysis_qps(flat, n, 11, ctl.ANALYSIS_VARIANTS[0])
+    sol = jax.vmap(lambda *a: qp_lib.solve_qp(*a))(P, q, A, l, u)
+    F = np.asarray(jax.vmap(lambda t, s: ctl.command(t, s, robot))(T, sol).forces)
+    L_rate = np.cross(np.asarray(T.points) - np.asarray(T.com)[:, None], F).sum(1)
+    ddc = robot.gravity + F.sum(1) / robot.mass
+    across = ddc - np.sum(ddc * np.asarray(line), -1, keepdims=True) * np.asarray(line)
+    assert (np.abs(L_rate).max() if variant.zero_angular_momentum else np.abs(across).max()) > 1e-2
+
+
+def test_switched_off_limits_make_a_weak_robot_feasible(flat):
+  # The weak robot of test_small_push_recovers_and_a_weak_robot_falls, at
+  # rest: its QP is infeasible with torque limits, feasible without them.
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 1, seed=5, speed=0.2)
+  weak = robot._replace(tau_max=0.01 * robot.tau_max, dq_max=1e-3 * robot.dq_max)
+  T = jax.tree_util.tree_map(lambda x: x[0], terms(jnp.asarray(Q), jnp.zeros_like(jnp.asarray(V))))
+  ref = ctl.Reference(q_posture=jnp.asarray(Q[0, 7:]), points0=T.points, com0=T.com, line=jnp.array([1.0, 0.0, 0.0]))
+  variants = [ctl.ANALYSIS_VARIANTS[0], ctl.ANALYSIS_VARIANTS[1], ctl.ANALYSIS_VARIANTS[5]]  # standard, no tau, none
+  params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[v.params() for v in variants])
+  solve = jax.vmap(lambda p: qp_lib.solve_qp(*ctl.balance_qp(T, jnp.asarray(Q[0]), jnp.zeros(m.nv), ref, weak, p,
+                                                             ctl.Gains(), 1e-3), settings=qp_lib.QPSettings(max_steps=4000)))
+  status = np.asarray(solve(params).status).tolist()
+  assert status == [qp_lib.QPStatus.PRIMAL_INFEASIBLE, qp_lib.QPStatus.SOLVED, qp_lib.QPStatus.SOLVED], status
+
+
+def test_centroidal_variants_need_their_rows(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 1, seed=5, speed=0.2)
+  with pytest.raises(ValueError, match="centroidal_rows"):
+    sim.run_trials(m, robot, Q, V, ctl.ANALYSIS_VARIANTS[-1], sim.Settings(max_time=0.01))
+
+
+def _pushed(m, q0, terms, robot, n, seed, com_speed):
+  """States near the keyframe whose CoM moves at ``com_speed`` horizontally, contact points at rest."""
+  Q, _ = _states(m, q0, terms, n, seed=seed)
+  T = terms(jnp.asarray(Q), jnp.zeros((n, m.nv)))
+  rng = np.random.default_rng(seed)
+  V = []
+  for i in range(n):
+    N = scipy.linalg.null_space(np.asarray(T.J[i]))
+    a = rng.uniform(0, 2 * np.pi)
+    want = com_speed * np.array([np.cos(a), np.sin(a), 0.0])
+    V.append(N @ np.linalg.lstsq(np.asarray(T.M[i, :3]) @ N / robot.mass, want, rcond=None)[0])
+  return Q, np.stack(V)
+
+
+def test_straight_path_and_zero_angular_momentum_trials_keep_their_constraint(flat):
+  m, mx, robot, q0, terms = flat
+  Q, V = _pushed(m, q0, terms, robot, 3, seed=12, com_speed=0.4)
+  s = sim.Settings(max_time=0.15, centroidal_rows=True)
+  T = terms(jnp.asarray(Q), jnp.asarray(V))
+  line = np.array(T.com_vel)
+  line /= np.linalg.norm(line, axis=-1, keepdims=True)
+
+  program = sim.make_program(m, robot, s._replace(chunk=10))  # one compilation for the three variants
+
+  def run(variant):
+    paths, trials = sim.com_paths(m, robot, Q, V, variant, s, every=10, program=program)
+    assert paths.shape == (3, 16, 3) and np.all(trials.outcome != sim.Outcome.INFEASIBLE), trials
+    np.testing.assert_allclose(paths[:, 0], np.asarray(T.com), atol=1e-12)
+    off = paths - paths[:, :1]
+    along = np.sum(off * line[:, None], -1)
+    return along[:, -1], np.abs(off - along[..., None] * line[:, None]).max((1, 2))
+
+  along, across = run(ctl.ANALYSIS_VARIANTS[-1])  # straight_path
+  along_std, across_std = run(ctl.VARIANTS[0])
+  along_L, _ = run(ctl.ANALYSIS_VARIANTS[-2])  # zero_angular_momentum
+  # Measured over 0.3 s (the test runs 0.15 s): the straight-path CoM strayed
+  # 0.06-0.26 mm off a 2-4 cm path, the standard one 3-8 mm.
+  assert np.all(along > 0.01) and np.all(across < 0.02 * along), (along, across)
+  assert np.all(across_std > 5 * across), (across_std, across)
+  # Without angular momentum the CoM needs a longer way to stop (the predictor's
+  # conservatism, Sec. V-E); measured over 0.3 s, 3.1-6.9 cm against 1.9-3.5 cm.
+  assert np.all(along_L > along_std), (along_L, along_std)

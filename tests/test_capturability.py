@@ -118,3 +118,58 @@ def test_outside_testdata(testdata, setting, dtype):
   np.testing.assert_allclose(res.margin[fin], d["margin"][fin], rtol=rtol, atol=rtol * 1e-2)
   np.testing.assert_allclose(res.alpha_end[fin], d["alpha_end"][fin], rtol=rtol, atol=rtol * 1e-2)
   np.testing.assert_allclose(res.dalpha_end[fin], d["dalpha_end"][fin], rtol=rtol, atol=rtol * 1e-1)
+
+
+# --- the flywheel (Config.angular_momentum_rate_max), beyond the paper -----------------------------------------
+
+
+@pytest.mark.parametrize("setting,rate", [("s2c", 10.0), ("s2", 60.0), ("s3", 10.0), ("s4", 60.0)])
+def test_flywheel_agrees_with_reference(setting, rate):
+  # The engine adds the box of rates as 8 vertex columns and a convex-combination
+  # row; the oracle as 3 box-bounded LP variables (and their dual norm in its
+  # slope LP): two formulations of one model.
+  n_contacts, coplanar = SETTINGS[setting]
+  state = scenarios.random_multi_contact(jax.random.PRNGKey(2000 + n_contacts + 10 * coplanar), 500, n_contacts,
+                                         coplanar=coplanar)
+  c = state.contacts
+  mass = 50.0
+  plain = _engine(state, jnp.float64)
+  # One rate per setting (each Config compiles anew); 10 and 60 N m on a 50 kg point mass.
+  for rate in (rate,):
+    cfg = capjax.Config(angular_momentum_rate_max=rate)
+    res = jax.tree_util.tree_map(np.asarray, capjax.capturability(state.com, state.com_vel, c, mass, config=cfg))
+    ref = run_reference(state.com, state.com_vel, c.points, c.normals, c.mu, mass=mass, angular_momentum_rate_max=rate)
+    c33 = ref["status"] == "C3.3"
+    assert np.all(np.isin(res.status[c33], [Status.C3_3, Status.C3_3_CAPTURABLE, Status.C3_3_NOT_CAPTURABLE]))
+    status_ref = np.array([NAMES[s] for s in ref["status"]])
+    same = (res.status == status_ref) & ~c33
+    # Measured: every non-C3.3 state of the four settings has the oracle's status (and label).
+    assert np.all(same | c33), collections.Counter(zip(status_ref[~same & ~c33].tolist(), res.status[~same & ~c33].tolist()))
+    assert np.all((res.capturable == ref["capturable"])[~c33])
+    fin = same & np.isfinite(ref["margin"])
+    np.testing.assert_allclose(res.margin[fin], ref["margin"][fin], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(res.alpha_end[fin], ref["alpha_end"][fin], rtol=1e-6, atol=1e-9)
+    for field in ("margin", "final_com", "stop_time"):
+      assert np.all(np.isfinite(getattr(res, field)))
+    # A flywheel only adds ways to stop: no state loses its label (C3.3
+    # aside, settled by restarts), and the paper's margins do not drop.
+    was = plain.capturable & ~np.isin(plain.status, [Status.C3_3_CAPTURABLE])
+    assert np.all(res.capturable[was]), np.flatnonzero(was & ~res.capturable)[:10]
+    assert res.capturable.sum() > plain.capturable.sum()
+  if setting == "s3":  # a vanishing flywheel is the paper's model
+    cfg = capjax.Config(angular_momentum_rate_max=1e-12)
+    tiny = capjax.capturability(state.com, state.com_vel, c, mass, config=cfg)
+    np.testing.assert_array_equal(np.asarray(tiny.status), plain.status)
+    np.testing.assert_allclose(np.asarray(tiny.margin), plain.margin, rtol=1e-8, atol=1e-9)
+
+
+def test_flywheel_gradients_are_finite_and_it_needs_the_mass():
+  state = scenarios.random_multi_contact(jax.random.PRNGKey(3), 64, 3, coplanar=False)
+  c = state.contacts
+  cfg = capjax.Config(angular_momentum_rate_max=30.0)
+  g = jax.grad(lambda v: jnp.sum(capjax.capturability(state.com, v, c, 40.0, config=cfg).margin))(state.com_vel)
+  assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
+  with pytest.raises(ValueError, match="needs the mass"):
+    capjax.capturability(state.com, state.com_vel, c, config=cfg)
+  with pytest.raises(ValueError, match="angular_momentum_rate_max"):
+    capjax.capturability(state.com, state.com_vel, c, 40.0, config=capjax.Config(angular_momentum_rate_max=-1.0))

@@ -229,6 +229,12 @@ def test_c33_margin_derivative_closed_form():
   res = lambda d: capjax.capturability(jnp.zeros(3), jnp.array([d, 0.0, 0.0]), ledge)
   assert int(res(1.0).status) == Status.C3_3_CAPTURABLE
   root = np.sqrt(0.01 + 1.0 / g_)
-  np.testing.assert_allclose(float(jax.grad(lambda d: res(d).margin)(1.0)), 1.0 / root, rtol=1e-9)
+  # Jitted: this file's process crashed twice inside XLA's CPU compiler on the
+  # eager (op-by-op) transpose of the second of these gradients, never alone.
+  both = jax.jit(jax.jacfwd(lambda d: jnp.stack([res(d).margin, res(d).final_com[0]])))
+  d_margin, d_final_x = map(float, both(1.0))
+  np.testing.assert_allclose(d_margin, 1.0 / root, rtol=1e-9)
   # final x = 0.2 - a
-  np.testing.assert_allclose(float(jax.grad(lambda d: res(d).final_com[0])(1.0)), -1.0 / (g_ * root), rtol=1e-9)
+  np.testing.assert_allclose(d_final_x, -1.0 / (g_ * root), rtol=1e-9)
+  # reverse mode gives the same
+  np.testing.assert_allclose(float(jax.jit(jax.grad(lambda d: res(d).margin))(1.0)), d_margin, rtol=1e-12)

@@ -1,22 +1,16 @@
 """The paper's experiment (scripts/paper_experiment.py) end to end, at a tiny size on CPU."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 
 from capjax.balance import experiment as ex
 from capjax.balance import simulate as sim
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_script
 
 
 def _script():
-  spec = importlib.util.spec_from_file_location("paper_experiment", ROOT / "scripts" / "paper_experiment.py")
-  mod = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(mod)
-  return mod
+  return load_script("paper_experiment")
 
 
 def test_experiment_runs_every_setting(tmp_path):

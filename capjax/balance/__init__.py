@@ -3,20 +3,22 @@
 * :mod:`capjax.balance.qp`: a dense QP solver with a fixed iteration cap (OSQP's
   ADMM, with polish and infeasibility certificates), batched under ``vmap``.
 * :mod:`capjax.balance.controller`: task-space inverse dynamics as one QP per
-  control step (App. D), its three variants (Sec. V-A), the dynamics terms from MJX.
+  control step (App. D), its three variants (Sec. V-A) and the analysis variants
+  (Sec. V-D), the dynamics terms from MJX.
 * :mod:`capjax.balance.simulate`: closed-loop trials on the controller's
   rigid-contact dynamics; recovered / infeasible / slipped / timeout.
 * :mod:`capjax.balance.sampling`: pushed initial states (Sec. V-B).
 * :mod:`capjax.balance.experiment`: labels, ground truth, ROC curves (Fig. 4).
 """
 
-from capjax.balance.controller import VARIANTS, Gains, Robot, Variant, make_robot
+from capjax.balance.controller import ANALYSIS_VARIANTS, VARIANTS, Gains, Robot, Variant, make_robot
 from capjax.balance.qp import QPSettings, QPSolution, QPStatus, solve_qp
-from capjax.balance.simulate import (GroundTruth, Outcome, Program, Settings, Trials, best_of_variants, make_program,
-                                     run_trials)
+from capjax.balance.simulate import (GroundTruth, Outcome, Program, Settings, Trials, best_of_variants, com_paths,
+                                     make_program, run_trials, run_variants)
 
 __all__ = [
-    "VARIANTS", "Gains", "Robot", "Variant", "make_robot",
+    "ANALYSIS_VARIANTS", "VARIANTS", "Gains", "Robot", "Variant", "make_robot",
     "QPSettings", "QPSolution", "QPStatus", "solve_qp",
-    "GroundTruth", "Outcome", "Program", "Settings", "Trials", "best_of_variants", "make_program", "run_trials",
+    "GroundTruth", "Outcome", "Program", "Settings", "Trials", "best_of_variants", "com_paths", "make_program",
+    "run_trials", "run_variants",
 ]

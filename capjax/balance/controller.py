@@ -21,7 +21,9 @@ The unknowns are ``x = (dv, lambda / (m |g|))``.
 The three variants of Sec. V-A are one :class:`Variant` each: the standard
 controller, one whose CoM task also pulls the CoM back onto the line of its
 initial velocity, and one whose joint-acceleration bounds use a larger
-deceleration (``ddq_max = 30`` instead of 10 rad/s^2).
+deceleration (``ddq_max = 30`` instead of 10 rad/s^2). The analysis of
+Sec. V-D adds variants without torque, position or velocity limits and with the
+predictor's simplifications as constraints (:data:`ANALYSIS_VARIANTS`).
 
 The dynamics terms come from MJX's smooth pipeline (``kinematics``, ``com_pos``,
 ``crb``, ``com_vel``, ``rne``): the mass matrix includes the joints' armature,
@@ -47,33 +49,79 @@ from capjax.types import make_contacts
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
-  """One of the paper's three controllers (Sec. V-A); the first is Appendix D's.
+  """One controller: the paper's three of Sec. V-A, and the analysis variants of Sec. V-D.
+
+  The first three fields make the controllers whose best is the ground truth
+  (:data:`VARIANTS`). The others drop whole-body limits that the predictor
+  neglects, or add the predictor's own simplifications (:data:`ANALYSIS_VARIANTS`).
 
   Attributes:
     name: label in reports.
     ddq_max: deceleration [rad/s^2] that turns position bounds into acceleration bounds.
-    straight_line: also pull the CoM back onto the line of its initial velocity.
+    straight_line: also pull the CoM back onto the line of its initial velocity (a cost task).
+    torque_limits: bound the joint torques by ``tau_max``.
+    position_limits: bound the joint accelerations so each joint can stop before its range ends.
+    velocity_limits: bound the joint accelerations so the joint velocities stay under ``dq_max``.
+    zero_angular_momentum: hold the centroidal angular momentum constant (``sum (p_k - c) x f_k = 0``,
+      three equality rows) and start the trial with none (:func:`zero_angular_momentum_velocity`).
+      Needs the QP's centroidal rows (``centroidal_rows=True``).
+    straight_path: keep the CoM acceleration parallel to the initial CoM velocity (two equality rows),
+      so the CoM moves on a straight line, as the predictor assumes. Needs the centroidal rows.
   """
 
   name: str = "standard"
   ddq_max: float = 10.0
   straight_line: bool = False
+  torque_limits: bool = True
+  position_limits: bool = True
+  velocity_limits: bool = True
+  zero_angular_momentum: bool = False
+  straight_path: bool = False
+
+  @property
+  def needs_centroidal_rows(self) -> bool:
+    return self.zero_angular_momentum or self.straight_path
 
   def params(self) -> "VariantParams":
     """The variant as numbers, for one compiled controller that serves all variants."""
-    return VariantParams(ddq_max=jnp.asarray(self.ddq_max), line=jnp.asarray(float(self.straight_line)))
+    f = lambda b: jnp.asarray(float(b))
+    return VariantParams(ddq_max=jnp.asarray(self.ddq_max), line=f(self.straight_line),
+                         torque_limits=f(self.torque_limits), position_limits=f(self.position_limits),
+                         velocity_limits=f(self.velocity_limits), zero_angular_momentum=f(self.zero_angular_momentum),
+                         straight_path=f(self.straight_path))
 
 
 class VariantParams(NamedTuple):
-  """A :class:`Variant` as arrays: ``ddq_max`` [rad/s^2] and ``line`` (1.0: straight-line CoM task)."""
+  """A :class:`Variant` as arrays: ``ddq_max`` [rad/s^2], and each switch as 1.0 (on) or 0.0 (off)."""
 
   ddq_max: jax.Array
   line: jax.Array
+  torque_limits: jax.Array
+  position_limits: jax.Array
+  velocity_limits: jax.Array
+  zero_angular_momentum: jax.Array
+  straight_path: jax.Array
 
 
 #: The paper's three controllers, tried in this order (the ground truth is the best of them).
 VARIANTS = (Variant("standard", 10.0, False), Variant("straight_line", 10.0, True),
             Variant("large_deceleration", 30.0, False))
+
+#: The controllers of the paper's analysis of false predictions (Sec. V-D, Figs. 5 and 6), each run alone:
+#: the standard one, five without whole-body limits, two with the predictor's centroidal simplifications.
+ANALYSIS_VARIANTS = (
+    Variant("standard"),
+    Variant("no_torque_limits", torque_limits=False),
+    Variant("no_position_limits", position_limits=False),
+    Variant("no_position_torque_limits", position_limits=False, torque_limits=False),
+    Variant("no_position_velocity_limits", position_limits=False, velocity_limits=False),
+    Variant("no_limits", position_limits=False, velocity_limits=False, torque_limits=False),
+    Variant("zero_angular_momentum", zero_angular_momentum=True),
+    Variant("straight_path", straight_path=True),
+)
+
+#: A bound that never binds, for a switched-off limit (finite: ADMM's certificates multiply bounds by multipliers).
+_NO_BOUND = 1e6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,13 +267,15 @@ def dynamics_terms(m: mjx.Model, template: mjx.Data, robot: Robot, qpos, qvel) -
                com_vel=com_vel)
 
 
-def acceleration_bounds(q, dq, robot: Robot, ddq_max: float, dt: float):
+def acceleration_bounds(q, dq, robot: Robot, ddq_max: float, dt: float, position_limits=1.0, velocity_limits=1.0):
   """Joint-acceleration bounds ``(lo, hi)`` that keep position and velocity limits reachable.
 
   After one semi-implicit Euler step of ``dt`` the joint velocity must let the
   joint stop before its position limit with deceleration ``ddq_max`` (eq. 15
   one step ahead: ``dq' <= sqrt(2 ddq_max (q_max - q - dt dq'))``, solved for
-  ``dq'``) and stay within its velocity limit.
+  ``dq'``) and stay within its velocity limit. ``position_limits`` and
+  ``velocity_limits`` (1.0 or 0.0) switch either bound off (analysis variants);
+  with both off the accelerations are unbounded.
   """
   A = ddq_max
 
@@ -233,9 +283,61 @@ def acceleration_bounds(q, dq, robot: Robot, ddq_max: float, dt: float):
     x = jnp.maximum(x, 0.0)
     return -A * dt + jnp.sqrt(A * A * dt * dt + 2.0 * A * x)
 
-  v_hi = jnp.minimum(top(robot.q_max - q), robot.dq_max)
-  v_lo = jnp.maximum(-top(q - robot.q_min), -robot.dq_max)
+  free = jnp.full_like(q, _NO_BOUND * dt)  # a velocity bound that never binds
+  pos_hi = jnp.where(position_limits > 0.5, top(robot.q_max - q), free)
+  pos_lo = jnp.where(position_limits > 0.5, top(q - robot.q_min), free)
+  vel = jnp.where(velocity_limits > 0.5, jnp.asarray(robot.dq_max, q.dtype), free)
+  v_hi = jnp.minimum(pos_hi, vel)
+  v_lo = jnp.maximum(-pos_lo, -vel)
   return (v_lo - dq) / dt, (v_hi - dq) / dt
+
+
+def centroidal_angular_momentum(M, qpos, qvel, com):
+  """``(3,)`` the robot's angular momentum about its CoM, world frame [kg m^2/s].
+
+  The free joint's rows of ``M v`` are the whole robot's momentum conjugate to
+  the base's motion: world linear momentum ``p = M[:3] v`` and the angular
+  momentum about the base's origin in the base's frame, ``M[3:6] v``. So
+  ``L_c = R_base M[3:6] v - (c - x_base) x p``. Linear in ``qvel``.
+  """
+  w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
+  R = jnp.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                 [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                 [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+  p = M[:3] @ qvel
+  return R @ (M[3:6] @ qvel) - jnp.cross(com - qpos[:3], p)
+
+
+def zero_angular_momentum_velocity(terms: "Terms", qpos, qvel, robot: Robot):
+  """``(nv,)`` the velocity nearest ``qvel`` in the metric of ``M`` with the same CoM velocity, the contact
+  points still at rest, and no centroidal angular momentum.
+
+  The paper's zero-angular-momentum controller needs it (Sec. V-D: "we had to
+  enforce zero angular momentum at the beginning, to allow the robot to come to
+  a stop"). The capjax label of the state is unchanged: it reads only the CoM,
+  its velocity and the contacts.
+  """
+  nv = qvel.shape[0]
+  eye = jnp.eye(nv, dtype=qvel.dtype)
+  A_L = jax.vmap(lambda e: centroidal_angular_momentum(terms.M, qpos, e, terms.com), out_axes=1)(eye)
+  J_c, _ = contact_constraints(terms.J, jnp.zeros(terms.J.shape[0], qvel.dtype), terms.points, robot)
+  C = jnp.concatenate([J_c, A_L, terms.M[:3]])  # rigid contacts, angular momentum, linear momentum
+  residual = jnp.concatenate([J_c @ qvel, A_L @ qvel, jnp.zeros(3, qvel.dtype)])  # keep J v and p as they are
+  Minv_Ct = jnp.linalg.solve(terms.M, C.T)
+  return qvel - Minv_Ct @ jnp.linalg.solve(C @ Minv_Ct, residual)
+
+
+def _orthogonal_pair(d):
+  # Two unit vectors orthogonal to the unit vector d and to each other
+  # (the axis least aligned with d, crossed twice); d = 0 gives two of the axes.
+  axis = jnp.eye(3, dtype=d.dtype)[jnp.argmin(jnp.abs(d))]
+  e1 = jnp.cross(d, axis)
+  n1 = jnp.linalg.norm(e1)
+  e1 = jnp.where(n1 > 1e-9, e1 / jnp.maximum(n1, 1e-9), jnp.eye(3, dtype=d.dtype)[0])
+  e2 = jnp.cross(d, e1)
+  n2 = jnp.linalg.norm(e2)
+  e2 = jnp.where(n2 > 1e-9, e2 / jnp.maximum(n2, 1e-9), jnp.eye(3, dtype=d.dtype)[1])
+  return jnp.stack([e1, e2])
 
 
 class Reference(NamedTuple):
@@ -335,13 +437,21 @@ def contact_rows(robot: Robot) -> int:
   return sum(_rigid_rows(len(g)) for g in contact_groups(robot))
 
 
-def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, gains: Gains, dt: float):
+def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, gains: Gains, dt: float,
+               centroidal_rows: bool = False):
   """The QP ``(P, q, A, l, u)`` of one control step (see the module docstring).
 
   ``variant`` is a :class:`Variant` or its :meth:`Variant.params` (arrays: one
-  compiled program then serves every variant).
+  compiled program then serves every variant). ``centroidal_rows`` (static)
+  appends the 5 rows that the zero-angular-momentum and straight-path variants
+  switch on (3 + 2; inactive inequalities for the other variants); without them
+  those variants raise.
   """
-  ddq_max, line = variant.params() if isinstance(variant, Variant) else variant
+  if isinstance(variant, Variant):
+    if variant.needs_centroidal_rows and not centroidal_rows:
+      raise ValueError(f"variant {variant.name!r} needs the QP's centroidal rows (centroidal_rows=True)")
+    variant = variant.params()
+  ddq_max, line = variant.ddq_max, variant.line
   nv = terms.M.shape[0]
   nu = nv - 6
   K = robot.contact_body.shape[0]
@@ -378,22 +488,34 @@ def balance_qp(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant, 
   rhs_b = -terms.h[:6]
   # Inequalities: torques, generator coefficients, joint accelerations.
   A_t = jnp.concatenate([terms.M[6:], -JtG[6:]], 1)
-  lo_q, hi_q = acceleration_bounds(qpos[7:], qvel[6:], robot, ddq_max, dt)
-  tau_max = jnp.asarray(robot.tau_max, dt_)
+  lo_q, hi_q = acceleration_bounds(qpos[7:], qvel[6:], robot, ddq_max, dt, variant.position_limits,
+                                   variant.velocity_limits)
+  tau_max = jnp.where(variant.torque_limits > 0.5, jnp.asarray(robot.tau_max, dt_), _NO_BOUND)
   A_l = jnp.concatenate([zeros(nl, nv), jnp.eye(nl, dtype=dt_)], 1)
   A_q = jnp.concatenate([zeros(nu, 6), jnp.eye(nu, dtype=dt_), zeros(nu, nl)], 1)
-  A = jnp.concatenate([A_c, A_b, A_t, A_l, A_q])
+  blocks = [A_c, A_b, A_t, A_l, A_q]
   # A generator carries at most 20 m|g| (never active: the bound only keeps u finite).
-  l = jnp.concatenate([rhs_c, rhs_b, -tau_max - terms.h[6:], zeros(nl), lo_q])
-  u = jnp.concatenate([rhs_c, rhs_b, tau_max - terms.h[6:], zeros(nl) + 20.0, hi_q])
-  return P, qv, A, l, u
+  l = [rhs_c, rhs_b, -tau_max - terms.h[6:], zeros(nl), lo_q]
+  u = [rhs_c, rhs_b, tau_max - terms.h[6:], zeros(nl) + 20.0, hi_q]
+  if centroidal_rows:
+    # Rate of the centroidal angular momentum, sum (p_k - c) x f_k (gravity
+    # acts at the CoM), and the CoM acceleration across the initial line.
+    lever = terms.points - terms.com
+    Gk = jnp.swapaxes(Gf.reshape(K, 3, nl), 1, 2)  # (K, nl, 3): column j's force at contact k
+    L_rate = jnp.sum(jnp.cross(lever[:, None, :], Gk), axis=0).T  # (3, nl)
+    E = _orthogonal_pair(ref.line)  # (2, 3)
+    blocks += [jnp.concatenate([zeros(3, nv), L_rate], 1), jnp.concatenate([zeros(2, nv), E @ Sf], 1)]
+    on_L, on_s = variant.zero_angular_momentum > 0.5, variant.straight_path > 0.5
+    l += [jnp.where(on_L, zeros(3), -_NO_BOUND), jnp.where(on_s, -E @ g, -_NO_BOUND)]
+    u += [jnp.where(on_L, zeros(3), _NO_BOUND), jnp.where(on_s, -E @ g, _NO_BOUND)]
+  return P, qv, jnp.concatenate(blocks), jnp.concatenate(l), jnp.concatenate(u)
 
 
 def control(terms: Terms, qpos, qvel, ref: Reference, robot: Robot, variant=VARIANTS[0],
             gains: Gains = Gains(), dt: float = 1e-3, settings: qp_lib.QPSettings = qp_lib.QPSettings(),
-            warm: qp_lib.QPSolution = None) -> Command:
+            warm: qp_lib.QPSolution = None, centroidal_rows: bool = False) -> Command:
   """Solves one control step's QP and returns the :class:`Command`."""
-  P, q, A, l, u = balance_qp(terms, qpos, qvel, ref, robot, variant, gains, dt)
+  P, q, A, l, u = balance_qp(terms, qpos, qvel, ref, robot, variant, gains, dt, centroidal_rows)
   return command(terms, qp_lib.solve_qp(P, q, A, l, u, settings=settings, init=warm), robot)
 
 
@@ -407,7 +529,7 @@ def command(terms: Terms, sol: qp_lib.QPSolution, robot: Robot) -> Command:
   return Command(dv=dv, tau=tau, forces=forces, solution=sol)
 
 
-def qp_problem_size(robot: Robot, nv: int) -> Tuple[int, int]:
+def qp_problem_size(robot: Robot, nv: int, centroidal_rows: bool = False) -> Tuple[int, int]:
   """``(n, m)``: unknowns and constraint rows of the controller's QP."""
   K = robot.contact_body.shape[0]
-  return nv + 4 * K, contact_rows(robot) + 6 + (nv - 6) + 4 * K + (nv - 6)
+  return nv + 4 * K, contact_rows(robot) + 6 + (nv - 6) + 4 * K + (nv - 6) + (5 if centroidal_rows else 0)

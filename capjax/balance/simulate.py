@@ -90,6 +90,8 @@ class Settings(NamedTuple):
     max_time: time cap [s]; recover_speed: ``||v||`` under which a trial has recovered;
     slip: contact displacement [m] that counts as a fall; chunk: steps per jitted call.
     max_unsolved: steps in a row without a QP solution that end a trial (``UNSOLVED``).
+    centroidal_rows: give the QP the rows of the zero-angular-momentum and straight-path variants
+      (:data:`capjax.balance.controller.ANALYSIS_VARIANTS`); 5 more rows for every variant.
     qp: the QP solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
       ``eps`` 1e-3 suffices because the polish makes solutions exact where it
       succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5.
@@ -109,16 +111,26 @@ class Settings(NamedTuple):
   qp: qp_lib.QPSettings = qp_lib.QPSettings(eps_abs=1e-3, eps_rel=1e-3, polish_updates=2)
   qp_stages: Tuple[Tuple[int, float], ...] = ((0, 1.0), (500, 0.25))
   gains: ctl.Gains = ctl.Gains()
+  centroidal_rows: bool = False
 
 
-def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, settings: Settings = Settings()) -> Trial:
-  """The :class:`Trial` carry at the pushed states ``qpos (B, nq)``, ``qvel (B, nv)``."""
+def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, settings: Settings = Settings(),
+          params: Optional[ctl.VariantParams] = None) -> Trial:
+  """The :class:`Trial` carry at the pushed states ``qpos (B, nq)``, ``qvel (B, nv)``.
+
+  With ``settings.centroidal_rows``, the trials of a zero-angular-momentum
+  variant (``params``, per trial) start from
+  :func:`~capjax.balance.controller.zero_angular_momentum_velocity` of their state.
+  """
   terms = jax.vmap(lambda q, v: ctl.dynamics_terms(model, template, robot, q, v))(qpos, qvel)
+  if settings.centroidal_rows and params is not None:
+    zero_L = jax.vmap(lambda tm, q, v: ctl.zero_angular_momentum_velocity(tm, q, v, robot))(terms, qpos, qvel)
+    qvel = jnp.where(params.zero_angular_momentum[:, None] > 0.5, zero_L, qvel)
   speed = jnp.linalg.norm(terms.com_vel, axis=-1, keepdims=True)
   line = jnp.where(speed > 1e-9, terms.com_vel / jnp.maximum(speed, 1e-9), 0.0)
   ref = ctl.Reference(q_posture=qpos[:, 7:], points0=terms.points, com0=terms.com, line=line)
   B = qpos.shape[0]
-  n, m = ctl.qp_problem_size(robot, model.nv)
+  n, m = ctl.qp_problem_size(robot, model.nv, settings.centroidal_rows)
   dt_ = qpos.dtype
   z = lambda *s: jnp.zeros((B,) + s, dt_)
   i0 = jnp.zeros(B, jnp.int32)
@@ -131,7 +143,8 @@ def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, se
 def _step(model, template, robot, variant, settings: Settings, t: Trial) -> Trial:
   """One control step of a batch of trials (leading axis: the trial; ``variant``: per-trial ``VariantParams``)."""
   terms = jax.vmap(lambda q, v: ctl.dynamics_terms(model, template, robot, q, v))(t.qpos, t.qvel)
-  P, q, A, l, u = jax.vmap(lambda tm, q, v, r, p: ctl.balance_qp(tm, q, v, r, robot, p, settings.gains, settings.dt))(
+  P, q, A, l, u = jax.vmap(lambda tm, q, v, r, p: ctl.balance_qp(tm, q, v, r, robot, p, settings.gains, settings.dt,
+                                                        settings.centroidal_rows))(
       terms, t.qpos, t.qvel, t.ref, variant)
   # Ended trials (still in the batch until the chunk ends) skip the hard-lane stages.
   sol = qp_lib.solve_qp_batch(P, q, A, l, u, settings=settings.qp, init=t.warm, stages=settings.qp_stages,
@@ -209,10 +222,10 @@ class Program(NamedTuple):
   """The jitted pieces of a batch of trials for one robot and scene (build once: :func:`make_program`).
 
   Attributes:
-    start: ``(qpos (B, nq), qvel (B, nv)) -> Trial``.
+    start: ``(qpos (B, nq), qvel (B, nv), VariantParams (B,) or None) -> Trial``.
     advance: ``(Trial, VariantParams) -> Trial``, ``settings.chunk`` steps (:func:`make_advance`).
-    refill: ``(Trial, qpos, qvel, fill (B,), empty (B,)) -> Trial``: lanes ``fill`` start anew
-      from ``(qpos, qvel)``, lanes ``empty`` are marked ended (they hold no trial).
+    refill: ``(Trial, qpos, qvel, VariantParams, fill (B,), empty (B,)) -> Trial``: lanes ``fill``
+      start anew from ``(qpos, qvel)``, lanes ``empty`` are marked ended (they hold no trial).
   """
 
   start: Callable
@@ -224,10 +237,10 @@ def make_program(model: mujoco.MjModel, robot: ctl.Robot, settings: Settings = S
   """Compiles (lazily) the trial program; every variant and batch size reuses it."""
   mx = mjx.put_model(model)
   template = mjx.make_data(mx)
-  start_fn = lambda q, v: start(mx, template, robot, q, v, settings)
+  start_fn = lambda q, v, p=None: start(mx, template, robot, q, v, settings, p)
 
-  def refill(trial, qpos, qvel, fill, empty):
-    new = start_fn(qpos, qvel)
+  def refill(trial, qpos, qvel, params, fill, empty):
+    new = start_fn(qpos, qvel, params)
     pick = lambda a, b: jnp.where(fill.reshape(fill.shape + (1,) * (a.ndim - 1)), a, b)
     return _mark_empty(jax.tree_util.tree_map(pick, new, trial), empty)
 
@@ -257,7 +270,8 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
   Between chunks, ended trials leave their lane and queued ones take it (one
   compiled batch size while the queue lasts, where shrinking batches would
   compile a new size each time); with ``chain``, a state whose trial did not
-  recover is queued again with the next variant. Once the queue is empty and
+  recover is queued again with the next variant; without, every state is
+  queued with every variant from the start. Once the queue is empty and
   at most a quarter of the lanes are busy, the batch shrinks (see :func:`_bucket`).
 
   Returns ``(results, ran, seconds)``: ``results[k]`` is ``(len(variants), B)``
@@ -271,11 +285,15 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
   ran = np.zeros((V, B), bool)
   if B == 0:
     return out, ran, 0.0
-  table = [v.params() for v in variants]
-  ddq = np.array([float(p.ddq_max) for p in table])
-  line = np.array([float(p.line) for p in table])
-  pending = collections.deque((i, 0) for i in range(B))
-  S = _bucket(min(B, slots or B))
+  if not settings.centroidal_rows and any(v.needs_centroidal_rows for v in variants):
+    raise ValueError("variants " + ", ".join(v.name for v in variants if v.needs_centroidal_rows)
+                     + " need Settings(centroidal_rows=True)")
+  # (V,) per field: a lane's parameters are a gather by its variant.
+  table = jax.tree_util.tree_map(lambda *xs: np.array([float(x) for x in xs]), *[v.params() for v in variants])
+  lane_params = lambda: jax.tree_util.tree_map(lambda col: jnp.asarray(col[lane_variant], dtype), table)
+  pending = collections.deque((i, j) for j in range(1 if chain else V) for i in range(B))
+  n_trials = B if chain else B * V  # without chain every trial is queued at once
+  S = _bucket(min(n_trials, slots or n_trials))
   lane_state = np.full(S, -1)
   lane_variant = np.zeros(S, int)
 
@@ -295,14 +313,12 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
     lane_state[empty] = -1
     q, v = jnp.asarray(q, dtype), jnp.asarray(v, dtype)
     if trial is None:
-      return _mark_empty(program.start(q, v), jnp.asarray(empty))
-    return program.refill(trial, q, v, jnp.asarray(put), jnp.asarray(empty))
+      return _mark_empty(program.start(q, v, lane_params()), jnp.asarray(empty))
+    return program.refill(trial, q, v, lane_params(), jnp.asarray(put), jnp.asarray(empty))
 
   trial = fill(None, np.arange(S))
   while (lane_state >= 0).any():
-    params = ctl.VariantParams(ddq_max=jnp.asarray(ddq[lane_variant], dtype),
-                               line=jnp.asarray(line[lane_variant], dtype))
-    trial = program.advance(trial, params)
+    trial = program.advance(trial, lane_params())
     # Only the per-trial summaries come to the host, not the QP warm starts.
     host = {k: np.asarray(getattr(trial, k)) for k, _ in _SUMMARY}
     busy = lane_state >= 0
@@ -343,8 +359,55 @@ def run_trials(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: 
   At most ``slots`` trials run at once (default: all); see :func:`_run_queue`.
   Pass the ``program`` of :func:`make_program` to reuse its compilations across calls.
   """
-  out, _, seconds = _run_queue(model, robot, qpos, qvel, (variant,), settings, progress, dtype, program, False, slots)
-  return Trials(**{k: v[0] for k, v in out.items()}, seconds=seconds, variant=variant.name)
+  return run_variants(model, robot, qpos, qvel, (variant,), settings, progress, dtype, program, slots)[0]
+
+
+def run_variants(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
+                 variants: Sequence[ctl.Variant], settings: Settings = Settings(),
+                 progress: Optional[Callable[[str], None]] = None, dtype=None,
+                 program: Optional[Program] = None, slots: Optional[int] = None) -> Tuple[Trials, ...]:
+  """Runs every variant from every state (the analysis of Sec. V-D): one :class:`Trials` per variant.
+
+  All ``len(variants) x B`` trials share one queue of ``slots`` lanes, so the
+  variants run side by side; each :class:`Trials` reports the whole run's wall time.
+  """
+  out, _, seconds = _run_queue(model, robot, qpos, qvel, tuple(variants), settings, progress, dtype, program, False,
+                               slots)
+  return tuple(Trials(**{k: v[j] for k, v in out.items()}, seconds=seconds, variant=variants[j].name)
+               for j in range(len(variants)))
+
+
+def com_paths(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
+              variant: ctl.Variant = ctl.VARIANTS[0], settings: Settings = Settings(), every: int = 10,
+              dtype=None, program: Optional[Program] = None) -> Tuple[np.ndarray, Trials]:
+  """Runs one variant from every state, as :func:`run_trials` does, and records the CoM every ``every`` steps.
+
+  Returns ``(paths, trials)``: ``paths`` is ``(B, n, 3)`` [m] with ``n = ceil(max_time / (dt every)) + 1``,
+  the first point the initial CoM; after a trial ends its path repeats its last point.
+  (Fig. 7 of the paper: the simulated CoM paths against the predicted straight line.)
+  A ``program`` passed in must be ``make_program(model, robot, settings._replace(chunk=every))``
+  (every variant and batch size reuse it).
+  """
+  dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+  program = program or make_program(model, robot, settings._replace(chunk=int(every)))
+  mx = mjx.put_model(model)
+  template = mjx.make_data(mx)
+  com = jax.jit(jax.vmap(lambda q: ctl.dynamics_terms(mx, template, robot, q, jnp.zeros(mx.nv, q.dtype)).com))
+  B = qpos.shape[0]
+  params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (B,)), variant.params())
+  t0 = time.perf_counter()
+  trial = program.start(jnp.asarray(qpos, dtype), jnp.asarray(qvel, dtype), params)
+  points = [np.asarray(com(trial.qpos))]
+  for _ in range(math.ceil(settings.max_time / (settings.dt * every) - 1e-9)):
+    trial = program.advance(trial, params)
+    points.append(np.asarray(com(trial.qpos)))
+    if not np.any(np.asarray(trial.outcome) == Outcome.RUNNING):
+      break
+  n = math.ceil(settings.max_time / (settings.dt * every) - 1e-9) + 1
+  paths = np.stack(points, 1)
+  paths = np.concatenate([paths, np.repeat(paths[:, -1:], n - paths.shape[1], 1)], 1)
+  host = {k: np.asarray(getattr(trial, k)).astype(dt) for k, dt in _SUMMARY}
+  return paths, Trials(**host, seconds=time.perf_counter() - t0, variant=variant.name)
 
 
 class GroundTruth(NamedTuple):

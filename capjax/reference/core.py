@@ -11,7 +11,8 @@ Units and conventions
 * Positions in m, velocities in m/s, accelerations in m/s^2, times in s.
 * Point-mass model with constant angular momentum (dl/dt = 0).  Every LP is
   written *per unit mass* (forces divided by m), so no result depends on the
-  mass; ``mass`` is accepted only to check it is positive.
+  mass; ``mass`` is accepted only to check it is positive (and to scale the
+  optional flywheel's bound, ``angular_momentum_rate_max``, beyond the paper).
 * Everything is expressed relative to the initial CoM ``c0`` (lever arms
   ``r_i = p_i - c0``), so results do not depend on the world origin.
 * CoM on the line ``c(t) = c0 + alpha(t) v`` with ``v = com_vel/||com_vel||``
@@ -292,7 +293,7 @@ class _Problem:
     ``F(alpha) = min z  s.t.  W lambda - sense e z = b0 + b1 alpha``, convex.
     """
 
-    def __init__(self, com, com_vel_dir, points, normals, mu, gravity, tangents, mask, counter):
+    def __init__(self, com, com_vel_dir, points, normals, mu, gravity, tangents, mask, counter, rate_max=0.0):
         com = np.asarray(com, dtype=np.float64).reshape(3)
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
         normals = np.atleast_2d(np.asarray(normals, dtype=np.float64))
@@ -318,6 +319,13 @@ class _Problem:
             # and changes nothing (zero force).
             self.W = np.zeros((6, 1))
             self.L = 1.0
+        # The flywheel (beyond the paper): a rate of angular momentum tau per
+        # unit mass, |tau_i| <= rate_max, joins the moment rows as 3 bounded
+        # variables after the forces; LPs of static equilibrium fix it at 0.
+        self.rate_max = float(rate_max)
+        self.n_force = self.W.shape[1]
+        if self.rate_max > 0:
+            self.W = np.hstack([self.W, np.vstack([np.zeros((3, 3)), np.eye(3)])])
         self.M = self.W.shape[1]
         v = np.zeros(3) if com_vel_dir is None else np.asarray(com_vel_dir, dtype=np.float64)
         self.e = np.concatenate([v, np.zeros(3)])
@@ -328,13 +336,14 @@ class _Problem:
         self._right_end = None
 
     # -- bounds helpers ----------------------------------------------------
-    def _lam_bounds(self):
-        return [(0.0, None)] * self.M
+    def _lam_bounds(self, static=False):
+        tau = 0.0 if static else self.rate_max
+        return [(0.0, None)] * self.n_force + [(-tau, tau)] * (self.M - self.n_force)
 
     # -- static equilibrium at c0 + alpha v (ddalpha = 0) -----------------
     def static_feasible(self, alpha=0.0) -> bool:
         kind, _, _ = _solve(self.counter, np.zeros(self.M), self.W,
-                            self.b0 + self.b1 * alpha, self._lam_bounds())
+                            self.b0 + self.b1 * alpha, self._lam_bounds(static=True))
         return kind != _INFEASIBLE
 
     def static_region(self):
@@ -342,7 +351,7 @@ class _Problem:
         feasible.  Returns (s_min, s_max), +-inf when unbounded, or None
         when S is empty."""
         A = np.hstack([-self.b1[:, None], self.W])
-        bounds = [(None, None)] + self._lam_bounds()
+        bounds = [(None, None)] + self._lam_bounds(static=True)
         c = np.zeros(self.M + 1)
         c[0] = 1.0
         kind, x, _ = _solve(self.counter, c, A, self.b0, bounds)
@@ -398,17 +407,27 @@ class _Problem:
         """
         scale = max(self.G, abs(F))
         rhs = self.b0 + self.b1 * alpha
-        A_ub = np.vstack([self.W.T, -rhs[None, :]])
-        A_eq = (-sense * self.e)[None, :]
+        # With the flywheel the dual objective is (b0 + b1 alpha).y - rate_max ||y_moment||_1:
+        # variables [y (6), s (3)] with s >= |y[3:6]|.
+        nf, fw = self.n_force, self.rate_max > 0
+        ns = 3 if fw else 0
+        Wf = self.W[:, :nf]
+        A_ub = np.vstack([np.hstack([Wf.T, np.zeros((nf, ns))]),
+                          np.concatenate([-rhs, self.rate_max * np.ones(ns)])[None, :]])
+        if fw:
+            E = np.hstack([np.zeros((3, 3)), np.eye(3)])
+            A_ub = np.vstack([A_ub, np.hstack([E, -np.eye(3)]), np.hstack([-E, -np.eye(3)])])
+        A_eq = np.concatenate([-sense * self.e, np.zeros(ns)])[None, :]
+        cost = np.concatenate([-self.b1, np.zeros(ns)])
         for eps_rel in _BAND_RELS:
             # The error in the slope is about eps / (distance to the next
             # breakpoint), so eps is kept tiny; it is enlarged only when HiGHS
             # cannot find the (nearly degenerate) relaxed face.
-            b_ub = np.concatenate([np.zeros(self.M), [-(F - eps_rel * scale)]])
-            kind, y, _ = _solve(self.counter, -self.b1, A_eq, np.array([1.0]),
-                                [(None, None)] * 6, A_ub=A_ub, b_ub=b_ub)
+            b_ub = np.concatenate([np.zeros(nf), [-(F - eps_rel * scale)], np.zeros(2 * ns)])
+            kind, y, _ = _solve(self.counter, cost, A_eq, np.array([1.0]),
+                                [(None, None)] * 6 + [(0.0, None)] * ns, A_ub=A_ub, b_ub=b_ub)
             if kind == _OPT:
-                return float(self.b1 @ y)
+                return float(self.b1 @ y[:6])
             if kind == _UNBOUNDED:
                 return math.inf
             _DIAGNOSTICS["slope_retry"] += 1
@@ -649,7 +668,7 @@ def reference_static_equilibrium(com, points, normals, mu, gravity=(0.0, 0.0, -9
 
 def reference_capturability(com, com_vel, points, normals, mu, mass=1.0,
                             gravity=(0.0, 0.0, -9.81), tangents=None, mask=None,
-                            zero_velocity_tol=1e-9) -> ReferenceResult:
+                            zero_velocity_tol=1e-9, angular_momentum_rate_max=0.0) -> ReferenceResult:
     """Zero-step capturability of one state (paper Algorithms 1-3, Fig. 3).
 
     Parameters
@@ -662,7 +681,7 @@ def reference_capturability(com, com_vel, points, normals, mu, mass=1.0,
         Friction coefficients (4-generator pyramids, see
         :func:`reference_generators`).
     mass : float
-        Robot mass (kg).  The result does not depend on it.
+        Robot mass (kg).  The result does not depend on it (without a flywheel).
     gravity : (3,) array
         Gravity acceleration vector g (m/s^2).
     tangents : (K, 3) array or None
@@ -671,6 +690,12 @@ def reference_capturability(com, com_vel, points, normals, mu, mass=1.0,
         False entries are ignored entirely (no force at that contact).
     zero_velocity_tol : float
         ``||com_vel|| <= zero_velocity_tol`` (m/s) -> "ZERO_VELOCITY".
+    angular_momentum_rate_max : float
+        Beyond the paper: each component of the rate of change of the
+        angular momentum may be up to this (N m) while the CoM moves (a
+        flywheel; 0 is the paper's model). It enters the LPs as three
+        box-bounded variables in the moment rows; static equilibrium (the
+        static region) holds them at 0. The result then depends on ``mass``.
 
     Returns
     -------
@@ -700,7 +725,8 @@ def reference_capturability(com, com_vel, points, normals, mu, mass=1.0,
         return result("ZERO_VELOCITY", ok, 0.0, 0.0, 0.0, 0.0, np.zeros(3))
 
     v = com_vel / speed
-    prob = _Problem(com, v, points, normals, mu, gravity, tangents, mask, counter)
+    prob = _Problem(com, v, points, normals, mu, gravity, tangents, mask, counter,
+                    rate_max=angular_momentum_rate_max / mass)
     tol_s = _S_TOL_REL * prob.L
 
     # ---- Algorithm 1: ddalpha_min walk --------------------------------------
