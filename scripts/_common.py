@@ -1,4 +1,4 @@
-"""Helpers the scripts share: the CPU model, the machine line, a blocking timer, a docs section rewriter."""
+"""Helpers the scripts share: the CPU model, the machine line, a blocking timer, a docs section rewriter, run parts."""
 
 from __future__ import annotations
 
@@ -76,3 +76,19 @@ def replace_section(doc: Path, start: str, end: str, text: str) -> None:
   else:
     new = old.rstrip() + "\n\n" + text + "\n"
   doc.write_text(new)
+
+
+def part_path(out: Path, setting: str, start: int) -> Path:
+  """Where a run's part from state ``start`` of ``setting`` is saved (``<setting>.npz`` for the first)."""
+  return out / (f"{setting}.npz" if start == 0 else f"{setting}_from{start}.npz")
+
+
+def saved_parts(folders, setting: str):
+  """The saved parts of ``setting`` in ``folders``, by start index (a later folder's part wins)."""
+  found = {}
+  for folder in folders:
+    for path in sorted(Path(folder).glob(f"{setting}*.npz")):
+      tail = path.stem[len(setting):]
+      if tail == "" or re.fullmatch(r"_from\d+", tail):
+        found[int(tail[5:]) if tail else 0] = path
+  return [found[k] for k in sorted(found)]

@@ -19,6 +19,11 @@ zero angular momentum; with a straight CoM path), and write per setting:
   python scripts/paper_analysis.py --n 10000 --docs                         # full, GPU
   python scripts/paper_analysis.py --n 32 --rescore --flywheel 5 50         # new flywheel bounds, no simulation
 
+A setting too long for one sitting runs in parts over disjoint states, as in
+``paper_experiment.py``: ``--start K --n N`` runs states ``K .. K+N-1`` and
+saves ``<setting>_from<K>.npz``; ``--merge`` reports every part found in
+``--out`` (and each ``--parts`` folder) as one run.
+
 Beyond the paper, capjax's margin with a flywheel (``--flywheel``: bounds on
 the angular momentum's rate, ``capjax.Config.angular_momentum_rate_max``) is
 scored against the same ground truths.
@@ -37,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine, qp_stages as _stages, replace_section  # noqa: E402
+from _common import machine, part_path, qp_stages as _stages, replace_section, saved_parts  # noqa: E402
 
 def parse(argv=None):
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -58,6 +63,9 @@ def parse(argv=None):
   p.add_argument("--n-paths", type=int, default=100, help="CoM paths per class for Fig. 7")
   p.add_argument("--flywheel", type=float, nargs="*", default=[10.0, 30.0, 100.0],
                  help="flywheel bounds [N m] (capjax.Config.angular_momentum_rate_max) whose margins are scored too")
+  p.add_argument("--start", type=int, default=0, help="index of the first state of this part (see the doc)")
+  p.add_argument("--merge", action="store_true", help="run nothing: report the saved parts as one run per setting")
+  p.add_argument("--parts", type=Path, nargs="*", default=[], help="more folders of saved parts for --merge")
   p.add_argument("--rescore", action="store_true",
                  help="simulate nothing: load <out>/<setting>.npz, recompute the margins (same --n, --seed, --states; "
                       "checked against the saved ones), add --flywheel's, and report")
@@ -98,10 +106,15 @@ def report(s, args, command) -> str:
   """One setting's section: the rates per controller, the paper's, the flywheel's, the CoM paths."""
   start, end = section_marks(s["setting"])
   sec = s["seconds"]
-  how = (f"Margins rescored by `{command}` on {machine()}; the trials are the saved run's ({s['device']}, controllers "
-         f"{sec['controllers'] / 60:.1f} min)." if args.rescore else
-         f"Run: `{command}` on {machine()}; controllers {sec['controllers'] / 60:.1f} min, paths "
-         f"{sec['paths'] / 60:.1f} min.")
+  if args.merge:
+    how = (f"Merged by `{command}` from parts run separately (disjoint states) on {s['device']}; controllers "
+           f"{sec['controllers'] / 60:.1f} min in all.")
+  elif args.rescore:
+    how = (f"Margins rescored by `{command}` on {machine()}; the trials are the saved run's ({s['device']}, "
+           f"controllers {sec['controllers'] / 60:.1f} min).")
+  else:
+    how = (f"Run: `{command}` on {machine()}; controllers {sec['controllers'] / 60:.1f} min, paths "
+           f"{sec['paths'] / 60:.1f} min.")
   lines = [start, "", f"### {s['setting']}: false predictions and CoM paths (Sec. V-D, V-E; Figs. 5-7)", "", how,
            "Each controller runs alone on every state (not the best of several); its own outcome is the ground truth",
            "that capjax's one margin is scored against. A fall: an infeasible QP, a contact point 10 cm off, a capped",
@@ -160,25 +173,36 @@ def main(argv=None):
   summaries = []
   for setting in settings:
     scene = an.SETTINGS[setting]
-    path = args.states / f"initial_{scene}.npz" if args.states else None
-    if path and path.exists():
-      states = sampling.load_initial_states(path)
-      states = type(states)(**{k: (v[:args.n] if isinstance(v, np.ndarray) and v.ndim else v)
+    if args.merge:
+      parts = saved_parts([args.out, *args.parts], setting)
+      if not parts:
+        print(f"[{setting}] no saved parts", flush=True)
+        continue
+      r = an.merge_results([an.load_result(p) for p in parts])
+      an.save_result(r, args.out / f"{setting}_merged.npz")
+      print(f"[{setting}] merged {len(parts)} parts: {r.margin.shape[0]} states", flush=True)
+    else:
+      path = args.states / f"initial_{scene}.npz" if args.states else None
+      part = slice(args.start, args.start + args.n)
+      if path and path.exists():
+        states = sampling.load_initial_states(path)
+      else:
+        states = sampling.sample_initial_states(scene, args.start + args.n, seed=args.seed, workers=args.workers)
+      states = type(states)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
                                for k, v in states._asdict().items()})
-    else:
-      states = sampling.sample_initial_states(scene, args.n, seed=args.seed, workers=args.workers)
-    if args.rescore:
-      r = an.load_result(args.out / f"{setting}.npz")
-      robot = ex.robot_for(load_scene(scene), scene)
-      again = an.flywheel_margins(states, robot, [0.0])[0.0]
-      if again.shape != r.margin.shape or not np.allclose(again, r.margin, rtol=1e-6, atol=1e-9):
-        raise SystemExit(f"[{setting}] these states are not the saved run's (margins differ): check --n, --seed")
-      r.flywheel.update(an.flywheel_margins(states, robot, args.flywheel))
-    else:
-      r = an.run_analysis(setting, states, sim_settings, n_paths=args.n_paths, seed=args.seed,
-                          progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots,
-                          flywheel_rates=args.flywheel)
-    an.save_result(r, args.out / f"{setting}.npz")
+      saved = part_path(args.out, setting, args.start)
+      if args.rescore:
+        r = an.load_result(saved)
+        robot = ex.robot_for(load_scene(scene), scene)
+        again = an.flywheel_margins(states, robot, [0.0])[0.0]
+        if again.shape != r.margin.shape or not np.allclose(again, r.margin, rtol=1e-6, atol=1e-9):
+          raise SystemExit(f"[{setting}] these states are not the saved run's (margins differ): check --n, --seed")
+        r.flywheel.update(an.flywheel_margins(states, robot, args.flywheel))
+      else:
+        r = an.run_analysis(setting, states, sim_settings, n_paths=args.n_paths, seed=args.seed,
+                            progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots,
+                            flywheel_rates=args.flywheel)
+      an.save_result(r, saved)
     s = an.summarize(r)
     summaries.append(s)
     folders = [args.out] + ([ROOT / "docs" / "figures"] if args.docs else [])

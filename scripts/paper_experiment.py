@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import time
 from pathlib import Path
@@ -39,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine, qp_stages as _stages, replace_section  # noqa: E402
+from _common import machine, part_path, qp_stages as _stages, replace_section, saved_parts  # noqa: E402
 
 START, END = "<!-- paper-experiment:start -->", "<!-- paper-experiment:end -->"
 
@@ -122,21 +121,6 @@ def report(summaries, args, seconds, command) -> str:
   return "\n".join(lines)
 
 
-def _part_path(out: Path, setting: str, start: int) -> Path:
-  return out / (f"{setting}.npz" if start == 0 else f"{setting}_from{start}.npz")
-
-
-def _saved_parts(folders, setting: str):
-  """The saved parts of ``setting`` in ``folders``, by start index (a later folder's part wins)."""
-  found = {}
-  for folder in folders:
-    for path in sorted(Path(folder).glob(f"{setting}*.npz")):
-      tail = path.stem[len(setting):]
-      if tail == "" or re.fullmatch(r"_from\d+", tail):
-        found[int(tail[5:]) if tail else 0] = path
-  return [found[k] for k in sorted(found)]
-
-
 def _run_part(setting, args, sim_settings, variants):
   from capjax.balance import experiment as ex
   from capjax.balance import sampling
@@ -155,7 +139,7 @@ def _run_part(setting, args, sim_settings, variants):
   print(f"[{setting}] states {args.start}..{args.start + args.n - 1} in {time.perf_counter() - t0:.1f} s", flush=True)
   r = ex.run_setting(setting, states, sim_settings, variants,
                      progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots)
-  ex.save_result(r, _part_path(args.out, setting, args.start))
+  ex.save_result(r, part_path(args.out, setting, args.start))
   return r
 
 
@@ -176,7 +160,7 @@ def main(argv=None):
   summaries = []
   for setting in settings:
     if args.merge:
-      paths = _saved_parts([args.out, *args.parts], setting)
+      paths = saved_parts([args.out, *args.parts], setting)
       if not paths:
         print(f"[{setting}] no saved parts", flush=True)
         continue

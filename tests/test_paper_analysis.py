@@ -72,3 +72,37 @@ def test_predicted_frame_maps_the_predicted_path_to_the_unit_segment():
   # z is orthogonal to world y and points up
   assert np.all(np.abs(R[:, 2, 1]) < 1e-12) and np.all(R[:, 2, 2] >= 0)
   np.testing.assert_allclose(R[0, 2], [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def _fake_part(n, seed, device):
+  """An :class:`AnalysisResult` of ``n`` made-up states (no simulation), as a part of one long run."""
+  rng = np.random.default_rng(seed)
+  outcome = {v.name: np.where(rng.random(n) < 0.5, int(sim.Outcome.RECOVERED), int(sim.Outcome.INFEASIBLE))
+             .astype(np.int32) for v in ctl.ANALYSIS_VARIANTS}
+  idx = np.sort(rng.choice(n, 2, replace=False))
+  return an.AnalysisResult(setting="2_coplanar", scene="flat", margin=rng.normal(size=n),
+                           status=np.full(n, int(capjax.Status.C1), np.int32), outcome=outcome,
+                           paths={"true_negative": rng.normal(size=(2, 5, 3)), "false_positive": np.zeros((0, 1, 3))},
+                           path_index={"true_negative": idx, "false_positive": np.zeros(0, np.int64)},
+                           seconds={"predict": 1.0, "controllers": 2.0, "paths": 0.5}, device=device,
+                           flywheel={30.0: rng.normal(size=n)})
+
+
+def test_parts_merge_into_one_run(tmp_path):
+  out = tmp_path / "analysis"
+  a, b = _fake_part(10, 0, "H100"), _fake_part(6, 1, "H200")
+  an.save_result(a, out / "2_coplanar.npz")
+  an.save_result(b, out / "2_coplanar_from10.npz")
+  (s,) = _script().main(["--settings", "2_coplanar", "--merge", "--out", str(out), "--max-time", "3"])
+  m = an.load_result(out / "2_coplanar_merged.npz")
+  assert s["states"] == 16 and m.device == "H100, H200" and m.seconds["controllers"] == 4.0
+  np.testing.assert_array_equal(m.margin, np.concatenate([a.margin, b.margin]))
+  for k in a.outcome:
+    np.testing.assert_array_equal(m.outcome[k], np.concatenate([a.outcome[k], b.outcome[k]]))
+    assert s["variants"][k]["falls"] == int(np.sum(m.outcome[k] != sim.Outcome.RECOVERED))
+  np.testing.assert_array_equal(m.path_index["true_negative"],
+                                np.concatenate([a.path_index["true_negative"], b.path_index["true_negative"] + 10]))
+  np.testing.assert_array_equal(m.paths["true_negative"], np.concatenate([a.paths["true_negative"],
+                                                                          b.paths["true_negative"]]))
+  np.testing.assert_array_equal(m.flywheel[30.0], np.concatenate([a.flywheel[30.0], b.flywheel[30.0]]))
+  assert "Merged by" in (out / "report.md").read_text()

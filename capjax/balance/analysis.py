@@ -280,3 +280,33 @@ def load_result(path: Path) -> AnalysisResult:
                         outcome=pick("outcome_"), paths=pick("paths_"), path_index=pick("index_"),
                         seconds=s["seconds"], device=s["device"],
                         flywheel={float(k): v for k, v in pick("flywheel_").items()})
+
+
+def merge_results(parts: Sequence[AnalysisResult]) -> AnalysisResult:
+  """One setting's parts, run separately on disjoint states (``paper_analysis.py --start``), as one result.
+
+  Arrays are concatenated in the parts' order; path indices are shifted to
+  the merged order; seconds add up; ``device`` lists the distinct devices.
+  """
+  if not parts:
+    raise ValueError("no parts to merge")
+  if len({p.setting for p in parts}) != 1:
+    raise ValueError(f"parts of different settings: {sorted({p.setting for p in parts})}")
+  if len({tuple(p.outcome) for p in parts}) != 1 or len({tuple(sorted(p.flywheel)) for p in parts}) != 1:
+    raise ValueError("parts with different controllers or flywheel bounds")
+  cat = lambda xs: np.concatenate(list(xs))
+  offsets = np.cumsum([0] + [p.margin.shape[0] for p in parts[:-1]])
+  paths, index = {}, {}
+  for name in parts[0].paths:
+    kept = [p for p in parts if p.paths[name].shape[0]]
+    if len({p.paths[name].shape[1:] for p in kept}) > 1:
+      raise ValueError("parts recorded paths of different lengths (another --max-time or --chunk)")
+    paths[name] = cat(p.paths[name] for p in kept) if kept else parts[0].paths[name]
+    index[name] = cat(p.path_index[name] + o for p, o in zip(parts, offsets)).astype(np.int64)
+  return AnalysisResult(
+      setting=parts[0].setting, scene=parts[0].scene, margin=cat(p.margin for p in parts),
+      status=cat(p.status for p in parts), outcome={k: cat(p.outcome[k] for p in parts) for k in parts[0].outcome},
+      paths=paths, path_index=index,
+      seconds={k: float(sum(p.seconds[k] for p in parts)) for k in parts[0].seconds},
+      device=", ".join(sorted({p.device for p in parts})),
+      flywheel={k: cat(p.flywheel[k] for p in parts) for k in parts[0].flywheel})
