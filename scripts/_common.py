@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 
 def cpu_model() -> str:
@@ -92,3 +93,49 @@ def saved_parts(folders, setting: str):
       if tail == "" or re.fullmatch(r"_from\d+", tail):
         found[int(tail[5:]) if tail else 0] = path
   return [found[k] for k in sorted(found)]
+
+
+def add_trial_arguments(p, out: Path, chunk: int, chunk_help: str) -> None:
+  """The options of the scripts that run balance-controller trials per setting (states, trials, parts)."""
+  p.add_argument("--n", type=int, default=64, help="states per setting")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--states", type=Path, default=None, help="directory of initial_<scene>.npz to load")
+  p.add_argument("--out", type=Path, default=out)
+  p.add_argument("--docs", action="store_true", help="rewrite the section of docs/results.md and docs/figures/")
+  p.add_argument("--max-time", type=float, default=3.0, help="trial time cap [s]")
+  p.add_argument("--dt", type=float, default=1e-3, help="control step [s]")
+  p.add_argument("--chunk", type=int, default=chunk, help=chunk_help)
+  p.add_argument("--qp-stages", type=qp_stages, default=None,
+                 help="QP iteration budget per stage and the fraction of the batch it takes, e.g. 50:1,450:0.125 "
+                      "(default: capjax.balance.simulate.Settings)")
+  p.add_argument("--slots", type=int, default=None, help="trials run at once (default: all of a setting's)")
+  p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+  p.add_argument("--workers", type=int, default=None, help="sampling processes")
+  p.add_argument("--start", type=int, default=0, help="index of the first state of this part (see the doc)")
+  p.add_argument("--merge", action="store_true", help="run nothing: report the saved parts as one run per setting")
+  p.add_argument("--parts", type=Path, nargs="*", default=[], help="more folders of saved parts for --merge")
+
+
+def trial_settings(args):
+  """The :class:`capjax.balance.simulate.Settings` of :func:`add_trial_arguments`' options."""
+  from capjax.balance import simulate as sim
+  return sim.Settings(dt=args.dt, max_time=args.max_time, chunk=args.chunk,
+                      qp_stages=args.qp_stages or sim.Settings().qp_stages)
+
+
+def part_states(setting: str, scene: str, args):
+  """States ``args.start .. args.start + args.n - 1`` of ``scene``: loaded from ``args.states`` or sampled."""
+  from capjax.balance import sampling
+  path = args.states / f"initial_{scene}.npz" if args.states else None
+  t0 = time.perf_counter()
+  if path and path.exists():
+    states = sampling.load_initial_states(path)
+  else:
+    states = sampling.sample_initial_states(scene, args.start + args.n, seed=args.seed, workers=args.workers)
+  part = slice(args.start, args.start + args.n)
+  states = type(states)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
+                           for k, v in states._asdict().items()})
+  if states.qpos.shape[0] < args.n:
+    raise SystemExit(f"[{setting}] only {states.qpos.shape[0]} states from index {args.start} in {path}")
+  print(f"[{setting}] states {args.start}..{args.start + args.n - 1} in {time.perf_counter() - t0:.1f} s", flush=True)
+  return states

@@ -42,30 +42,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine, part_path, qp_stages as _stages, replace_section, saved_parts  # noqa: E402
+from _common import (add_trial_arguments, machine, part_path, part_states, replace_section,  # noqa: E402
+                     saved_parts, trial_settings)
+
 
 def parse(argv=None):
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   p.add_argument("--settings", nargs="*", default=None, help="subset of 2_coplanar 3_contacts")
-  p.add_argument("--n", type=int, default=64, help="states per setting")
-  p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--states", type=Path, default=None, help="directory of initial_<scene>.npz to load")
-  p.add_argument("--out", type=Path, default=ROOT / "out" / "analysis")
-  p.add_argument("--docs", action="store_true", help="rewrite the section of docs/results.md and docs/figures/")
-  p.add_argument("--max-time", type=float, default=3.0, help="trial time cap [s]")
-  p.add_argument("--dt", type=float, default=1e-3, help="control step [s]")
-  p.add_argument("--chunk", type=int, default=20, help="control steps per device call (and between recorded CoM points)")
-  p.add_argument("--qp-stages", type=_stages, default=None,
-                 help="QP iteration budget per stage and its fraction of the batch, e.g. 25:1,25:0.5")
-  p.add_argument("--slots", type=int, default=None, help="trials run at once (default: states x variants)")
-  p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
-  p.add_argument("--workers", type=int, default=None, help="sampling processes")
+  add_trial_arguments(p, ROOT / "out" / "analysis", 20,
+                      "control steps per device call (and between recorded CoM points)")
   p.add_argument("--n-paths", type=int, default=100, help="CoM paths per class for Fig. 7")
   p.add_argument("--flywheel", type=float, nargs="*", default=[10.0, 30.0, 100.0],
                  help="flywheel bounds [N m] (capjax.Config.angular_momentum_rate_max) whose margins are scored too")
-  p.add_argument("--start", type=int, default=0, help="index of the first state of this part (see the doc)")
-  p.add_argument("--merge", action="store_true", help="run nothing: report the saved parts as one run per setting")
-  p.add_argument("--parts", type=Path, nargs="*", default=[], help="more folders of saved parts for --merge")
   p.add_argument("--rescore", action="store_true",
                  help="simulate nothing: load <out>/<setting>.npz, recompute the margins (same --n, --seed, --states; "
                       "checked against the saved ones), add --flywheel's, and report")
@@ -162,13 +150,10 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
   from capjax.balance import analysis as an
   from capjax.balance import experiment as ex
-  from capjax.balance import sampling
-  from capjax.balance import simulate as sim
   from capjax.mjx.scenes import load_scene
 
   settings = args.settings or list(an.SETTINGS)
-  sim_settings = sim.Settings(dt=args.dt, max_time=args.max_time, chunk=args.chunk,
-                              qp_stages=args.qp_stages or sim.Settings().qp_stages)
+  sim_settings = trial_settings(args)
   args.out.mkdir(parents=True, exist_ok=True)
   summaries = []
   for setting in settings:
@@ -182,14 +167,7 @@ def main(argv=None):
       an.save_result(r, args.out / f"{setting}_merged.npz")
       print(f"[{setting}] merged {len(parts)} parts: {r.margin.shape[0]} states", flush=True)
     else:
-      path = args.states / f"initial_{scene}.npz" if args.states else None
-      part = slice(args.start, args.start + args.n)
-      if path and path.exists():
-        states = sampling.load_initial_states(path)
-      else:
-        states = sampling.sample_initial_states(scene, args.start + args.n, seed=args.seed, workers=args.workers)
-      states = type(states)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
-                               for k, v in states._asdict().items()})
+      states = part_states(setting, scene, args)
       saved = part_path(args.out, setting, args.start)
       if args.rescore:
         r = an.load_result(saved)

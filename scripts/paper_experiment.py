@@ -32,13 +32,13 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine, part_path, qp_stages as _stages, replace_section, saved_parts  # noqa: E402
+from _common import (add_trial_arguments, machine, part_path, part_states, replace_section,  # noqa: E402
+                     saved_parts, trial_settings)
 
 START, END = "<!-- paper-experiment:start -->", "<!-- paper-experiment:end -->"
 
@@ -55,27 +55,11 @@ PAPER = {
 def parse(argv=None):
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   p.add_argument("--settings", nargs="*", default=None, help="subset of 2_coplanar 2_non_coplanar 3_contacts 4_contacts")
-  p.add_argument("--n", type=int, default=64, help="states per setting")
-  p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--states", type=Path, default=None, help="directory of initial_<scene>.npz to load")
-  p.add_argument("--out", type=Path, default=ROOT / "out" / "paper")
-  p.add_argument("--docs", action="store_true", help="rewrite the section of docs/results.md and docs/figures/")
-  p.add_argument("--max-time", type=float, default=3.0, help="trial time cap [s]")
-  p.add_argument("--dt", type=float, default=1e-3, help="control step [s]")
-  p.add_argument("--chunk", type=int, default=250, help="control steps per device call")
+  add_trial_arguments(p, ROOT / "out" / "paper", 250, "control steps per device call")
   p.add_argument("--variants", type=int, default=3, help="how many of the 3 controller variants to try")
-  p.add_argument("--qp-stages", type=_stages, default=None,
-                 help="QP iteration budget per stage and the fraction of the batch it takes, e.g. 50:1,450:0.125 "
-                      "(default: capjax.balance.simulate.Settings)")
-  p.add_argument("--slots", type=int, default=None, help="trials run at once (default: all states of a setting)")
-  p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
-  p.add_argument("--workers", type=int, default=None, help="sampling processes")
   p.add_argument("--n-sub", type=int, default=10, help="independent sub-samples for the AUC spread")
   p.add_argument("--deadline", type=float, default=None,
                  help="seconds after which no further setting is started (the report covers those done)")
-  p.add_argument("--start", type=int, default=0, help="index of the first state of this part (see the doc)")
-  p.add_argument("--merge", action="store_true", help="run nothing: report the saved parts as one run per setting")
-  p.add_argument("--parts", type=Path, nargs="*", default=[], help="more folders of saved parts for --merge")
   return p.parse_args(argv)
 
 
@@ -123,20 +107,7 @@ def report(summaries, args, seconds, command) -> str:
 
 def _run_part(setting, args, sim_settings, variants):
   from capjax.balance import experiment as ex
-  from capjax.balance import sampling
-  scene = ex.SETTINGS[setting]
-  path = args.states / f"initial_{scene}.npz" if args.states else None
-  t0 = time.perf_counter()
-  if path and path.exists():
-    states = sampling.load_initial_states(path)
-  else:
-    states = sampling.sample_initial_states(scene, args.start + args.n, seed=args.seed, workers=args.workers)
-  part = slice(args.start, args.start + args.n)
-  states = type(states)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
-                           for k, v in states._asdict().items()})
-  if states.qpos.shape[0] < args.n:
-    raise SystemExit(f"[{setting}] only {states.qpos.shape[0]} states from index {args.start} in {path}")
-  print(f"[{setting}] states {args.start}..{args.start + args.n - 1} in {time.perf_counter() - t0:.1f} s", flush=True)
+  states = part_states(setting, ex.SETTINGS[setting], args)
   r = ex.run_setting(setting, states, sim_settings, variants,
                      progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots)
   ex.save_result(r, part_path(args.out, setting, args.start))
@@ -149,12 +120,10 @@ def main(argv=None):
   if not args.float32:
     jax.config.update("jax_enable_x64", True)
   from capjax.balance import experiment as ex
-  from capjax.balance import simulate as sim
   from capjax.balance.controller import VARIANTS
 
   settings = args.settings or list(ex.SETTINGS)
-  sim_settings = sim.Settings(dt=args.dt, max_time=args.max_time, chunk=args.chunk,
-                              qp_stages=args.qp_stages or sim.Settings().qp_stages)
+  sim_settings = trial_settings(args)
   args.out.mkdir(parents=True, exist_ok=True)
   t_all = time.perf_counter()
   summaries = []

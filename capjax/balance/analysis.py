@@ -167,6 +167,14 @@ def run_analysis(setting: str, states, sim_settings: sim.Settings = sim.Settings
                         device=str(jax.devices()[0].device_kind), flywheel=flywheel)
 
 
+def _rates(margin, fell) -> dict:
+  """AUC and the rates at margin 0 of ``margin`` against ``fell``; empty where one class is missing (no ROC)."""
+  if not fell.any() or fell.all():
+    return {}
+  c = metrics.roc(margin, fell)
+  return {"auc": metrics.auc(c), "false_alarm_at_0": c.at_zero[0], "detection_at_0": c.at_zero[1]}
+
+
 def summarize(r: AnalysisResult) -> dict:
   """Per variant: falls, AUC of capjax's margin against that ground truth, rates at margin 0 (JSON-ready)."""
   out = {"setting": r.setting, "scene": r.scene, "states": int(r.margin.shape[0]), "seconds": r.seconds,
@@ -176,9 +184,7 @@ def summarize(r: AnalysisResult) -> dict:
     fell = r.fell(name)
     v = {"falls": int(fell.sum()),
          "outcomes": {o.name: int(np.sum(r.outcome[name] == o)) for o in sim.Outcome if o != sim.Outcome.RUNNING}}
-    if fell.any() and not fell.all():
-      c = metrics.roc(r.margin, fell)
-      v.update(auc=metrics.auc(c), false_alarm_at_0=c.at_zero[0], detection_at_0=c.at_zero[1])
+    v.update(_rates(r.margin, fell))
     paper = PAPER_RATES.get((r.setting, name))
     if paper:
       v["paper_detection_at_0"], v["paper_false_alarm_at_0"] = paper
@@ -186,13 +192,8 @@ def summarize(r: AnalysisResult) -> dict:
   # The flywheel's margins against each controller's ground truth (beyond the paper).
   out["flywheel"] = {}
   for rate, m in sorted(r.flywheel.items()):
-    per = {}
-    for name in r.outcome:
-      fell = r.fell(name)
-      if fell.any() and not fell.all():
-        c = metrics.roc(m, fell)
-        per[name] = {"auc": metrics.auc(c), "false_alarm_at_0": c.at_zero[0], "detection_at_0": c.at_zero[1]}
-    out["flywheel"][f"{rate:g}"] = per
+    per = {name: _rates(m, r.fell(name)) for name in r.outcome}
+    out["flywheel"][f"{rate:g}"] = {name: v for name, v in per.items() if v}
   for name, p in r.paths.items():
     if p.shape[0]:
       end = p[:, -1]

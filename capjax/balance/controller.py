@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.scipy.spatial.transform import Rotation
 from mujoco import mjx
 
 from capjax import cones
@@ -292,20 +293,23 @@ def acceleration_bounds(q, dq, robot: Robot, ddq_max: float, dt: float, position
   return (v_lo - dq) / dt, (v_hi - dq) / dt
 
 
-def centroidal_angular_momentum(M, qpos, qvel, com):
-  """``(3,)`` the robot's angular momentum about its CoM, world frame [kg m^2/s].
+def centroidal_momentum_matrix(M, qpos, com):
+  """``(3, nv)``: the map from ``qvel`` to the robot's angular momentum about its CoM, world frame.
 
   The free joint's rows of ``M v`` are the whole robot's momentum conjugate to
   the base's motion: world linear momentum ``p = M[:3] v`` and the angular
   momentum about the base's origin in the base's frame, ``M[3:6] v``. So
-  ``L_c = R_base M[3:6] v - (c - x_base) x p``. Linear in ``qvel``.
+  ``L_c = R_base M[3:6] v - (c - x_base) x p``.
   """
-  w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
-  R = jnp.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                 [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                 [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-  p = M[:3] @ qvel
-  return R @ (M[3:6] @ qvel) - jnp.cross(com - qpos[:3], p)
+  R = Rotation.from_quat(jnp.roll(qpos[3:7], -1)).as_matrix()  # MuJoCo's quaternions are scalar-first
+  r = com - qpos[:3]
+  skew = jnp.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]], M.dtype)
+  return R @ M[3:6] - skew @ M[:3]
+
+
+def centroidal_angular_momentum(M, qpos, qvel, com):
+  """``(3,)`` the robot's angular momentum about its CoM, world frame [kg m^2/s]."""
+  return centroidal_momentum_matrix(M, qpos, com) @ qvel
 
 
 def zero_angular_momentum_velocity(terms: "Terms", qpos, qvel, robot: Robot):
@@ -317,9 +321,7 @@ def zero_angular_momentum_velocity(terms: "Terms", qpos, qvel, robot: Robot):
   a stop"). The capjax label of the state is unchanged: it reads only the CoM,
   its velocity and the contacts.
   """
-  nv = qvel.shape[0]
-  eye = jnp.eye(nv, dtype=qvel.dtype)
-  A_L = jax.vmap(lambda e: centroidal_angular_momentum(terms.M, qpos, e, terms.com), out_axes=1)(eye)
+  A_L = centroidal_momentum_matrix(terms.M, qpos, terms.com)
   J_c, _ = contact_constraints(terms.J, jnp.zeros(terms.J.shape[0], qvel.dtype), terms.points, robot)
   C = jnp.concatenate([J_c, A_L, terms.M[:3]])  # rigid contacts, angular momentum, linear momentum
   residual = jnp.concatenate([J_c @ qvel, A_L @ qvel, jnp.zeros(3, qvel.dtype)])  # keep J v and p as they are
