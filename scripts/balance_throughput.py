@@ -32,6 +32,9 @@ def main(argv=None):
   p.add_argument("--workers", type=int, default=None)
   p.add_argument("--pieces", action="store_true",
                  help="also time the pieces of one step (dynamics terms, QP build, one ADMM block, one polish)")
+  p.add_argument("--sub-batches", type=int, nargs="*", default=[],
+                 help="with --pieces, also time the solver's pieces on the first k lanes (the size of a late "
+                      "QP stage): one ADMM block, its factorization alone, its iterations alone, one polish")
   p.add_argument("--qp-stages", type=qp_stages, nargs="+", default=None,
                  help="QP stage plans (e.g. 0:1,500:0.25 0:1,50:0.25,450:0.04): the trials run the first; "
                       "--pieces times one whole solve of each on the same QPs (default: Settings().qp_stages)")
@@ -77,7 +80,7 @@ def main(argv=None):
     print(f"batch {b}: {b * args.steps / dt:.3g} trial-steps/s ({dt:.2f} s for {args.steps} steps; first chunk "
           f"with compile {t_compile:.1f} s), {iters:.1f} ADMM iterations/step, {live} still running", flush=True)
     if args.pieces:
-      time_pieces(mx, template, robot, settings, params, trial, plans)
+      time_pieces(mx, template, robot, settings, params, trial, plans, args.sub_batches)
 
 
 def _timed(fn, *args, repeat=5):
@@ -89,7 +92,7 @@ def _timed(fn, *args, repeat=5):
   return (time.perf_counter() - t0) / repeat
 
 
-def time_pieces(mx, template, robot, settings, params, trial, plans):
+def time_pieces(mx, template, robot, settings, params, trial, plans, sub_batches=()):
   """Milliseconds per call, at the trial batch, of each piece of one control step (the whole solve per plan)."""
   import jax
   import jax.numpy as jnp
@@ -115,6 +118,8 @@ def time_pieces(mx, template, robot, settings, params, trial, plans):
          f"ADMM block ({s.check_every} iterations)": _timed(solve(block), P, q, A, l, u, trial.warm),
          "polish": _timed(solve(polish_only), P, q, A, l, u, trial.warm)}
   print(f"  pieces at batch {b}: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in out.items()), flush=True)
+  for k in sub_batches:
+    time_sub_batch(P[:k], q[:k], A[:k], l[:k], u[:k], jax.tree_util.tree_map(lambda x: x[:k], trial.warm), s)
   for plan in plans:
     fn = whole(plan)
     ms = _timed(fn, P, q, A, l, u, trial.warm) * 1e3
@@ -124,6 +129,65 @@ def time_pieces(mx, template, robot, settings, params, trial, plans):
     print(f"  whole QP solve, stages {stages}: {ms:.2f} ms; iterations mean {float(its.mean()):.1f}, "
           f"max {int(its.max())}, polished {float(jnp.mean(sol.polished)):.3f}, "
           f"status counts {np.bincount(np.asarray(sol.status), minlength=4).tolist()}", flush=True)
+
+
+def time_sub_batch(P, q, A, l, u, warm, s):
+  """Where a late QP stage's time goes: milliseconds per call on a small batch of lanes.
+
+  A late stage runs few lanes for hundreds of iterations, so its cost per
+  iteration is latency, not arithmetic; this splits one ADMM block into its
+  factorization (Cholesky and the explicit inverse of the KKT matrix) and its
+  ``check_every`` matrix-vector iterations, and times one polish beside them.
+  """
+  import jax
+  import jax.numpy as jnp
+
+  from capjax.balance import qp as qp_lib
+
+  n = P.shape[-1]
+  eye = jnp.eye(n, dtype=P.dtype)
+  K = P + jnp.einsum("bmi,bmj->bij", A, A) + 1e-6 * eye
+
+  @jax.jit
+  def factor(K):
+    return jax.vmap(lambda K: jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(K), True), eye))(K)
+
+  @jax.jit
+  def cholesky(K):
+    return jnp.linalg.cholesky(K)
+
+  @jax.jit
+  def inverse(K):
+    return jnp.linalg.inv(K)
+
+  @jax.jit
+  def iterations(K_inv, A, q, l, u, x):
+    def one(K_inv, A, q, l, u, x):
+      def it(_, c):
+        x, z, y = c
+        x_t = K_inv @ (1e-6 * x - q + A.T @ (0.1 * z - y))
+        z_t = A @ x_t
+        z_n = jnp.clip(1.6 * z_t - 0.6 * z + y / 0.1, l, u)
+        return 1.6 * x_t - 0.6 * x, z_n, y + 0.1 * (1.6 * z_t - 0.6 * z - z_n)
+      return jax.lax.fori_loop(0, s.check_every, it, (x, A @ x, jnp.zeros_like(l)))[0]
+    return jax.vmap(one)(K_inv, A, q, l, u, x)
+
+  solve = lambda st: jax.jit(jax.vmap(lambda P, q, A, l, u, w: qp_lib.solve_qp(P, q, A, l, u, settings=st, init=w)))
+  block = qp_lib.QPSettings(max_steps=s.check_every, check_every=s.check_every, eps_abs=0.0, eps_rel=0.0,
+                            polish=False, polish_warm=False)
+  polish_only = qp_lib.QPSettings(max_steps=0, polish=True, polish_stages=1, eps_abs=1e30, eps_rel=0.0)
+  long = qp_lib.QPSettings(max_steps=450, check_every=s.check_every, eps_abs=0.0, eps_rel=0.0, polish=False,
+                           polish_warm=False)
+  K_inv = factor(K)
+  out = {f"ADMM block ({s.check_every} iterations)": _timed(solve(block), P, q, A, l, u, warm),
+         "its factorization (Cholesky + inverse)": _timed(factor, K),
+         "Cholesky alone": _timed(cholesky, K),
+         "jnp.linalg.inv": _timed(inverse, K),
+         f"{s.check_every} iterations alone": _timed(iterations, K_inv, A, q, l, u, warm.x),
+         "polish": _timed(solve(polish_only), P, q, A, l, u, warm),
+         "450 ADMM iterations (18 blocks)": _timed(solve(long), P, q, A, l, u, warm, repeat=2)}
+  print(f"  pieces at sub-batch {P.shape[0]} (n={n}, m={A.shape[1]}): "
+        + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in out.items()), flush=True)
 
 
 if __name__ == "__main__":
