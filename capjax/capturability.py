@@ -96,6 +96,7 @@ class _Ctx(NamedTuple):
   tol: float
   max_alpha: float
   bland_after: int
+  compact: tuple = ()  # sub-batch sizes of the loops' tails (see _masked_while)
 
 
 def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
@@ -387,7 +388,8 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   K = contacts.points.shape[-2]
   has_fw = config.angular_momentum_rate_max > 0
   layout = simplex.Layout(4 * K + 9, simplex.N_ROWS + 1) if has_fw else simplex.Layout(4 * K)
-  ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after)
+  ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after,
+             compact=config.compact_sizes(com.shape[0]))
   cap = config.max_iterations
   P = config.max_pieces
   g_norm = jnp.linalg.norm(gravity, axis=-1)
@@ -655,30 +657,54 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
   return out
 
 
-def _masked_while(body, carry, running, cap):
-  """``while_loop`` of a per-state ``body`` (already vmapped) over states that run."""
+def _masked_while(body, carry, running, cap, args=(), compact=()):
+  """``while_loop`` of a per-state ``body(carry, *args)`` (already vmapped) over states that run.
+
+  A vmapped loop costs every lane every iteration until its slowest state is
+  done, and a batch's iteration counts have a long tail (on random stances
+  the most pivots are about 3x the mean). With ``compact`` (decreasing static
+  sizes), once no more than ``compact[0]`` states still run, they are
+  gathered (with their ``args``) into a batch of that size, the loop goes on
+  there (and so on down the sizes), and the results are scattered back: the
+  tail costs the few lanes that are in it. Every state takes the same steps
+  either way; only which lanes compute them changes.
+  """
 
   def live(c):
     return running(c) & (c.n_iter < cap)
 
-  def step(c):
-    on = live(c)
-    new = body(c)
-    return jax.tree_util.tree_map(lambda x, y: jnp.where(on.reshape(on.shape + (1,) * (x.ndim - 1)), x, y), new, c)
+  def loop(c, args, until):
+    def step(x):
+      c, args = x
+      on = live(c)
+      new = body(c, *args)
+      keep = lambda a, b: jnp.where(on.reshape(on.shape + (1,) * (a.ndim - 1)), a, b)
+      return jax.tree_util.tree_map(keep, new, c), args
 
-  c = jax.lax.while_loop(lambda c: jnp.any(live(c)), step, carry)
-  return c
+    return jax.lax.while_loop(lambda x: jnp.sum(live(x[0])) > until, step, (c, args))[0]
+
+  B = running(carry).shape[0]
+  sizes = [k for k in compact if k < B]
+  if not sizes:
+    return loop(carry, args, 0)
+  c = loop(carry, args, sizes[0])
+  # Padding slots copy the last state; they compute a lane's steps twice and are dropped.
+  idx = jnp.nonzero(live(c), size=sizes[0], fill_value=B)[0]
+  g = jnp.minimum(idx, B - 1)
+  sub, sub_args = jax.tree_util.tree_map(lambda x: x[g], (c, args))
+  sub = _masked_while(body, sub, running, cap, sub_args, sizes[1:])
+  return jax.tree_util.tree_map(lambda x, y: x.at[idx].set(y, mode="drop"), c, sub)
 
 
 def _run_walk(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx, cap) -> _Walk:
   body = jax.vmap(functools.partial(_walk_body, is_min=is_min, ctx=ctx))
-  w = _masked_while(lambda c: body(c, g_norm, target), w, lambda c: c.out == _RUN, cap)
+  w = _masked_while(body, w, lambda c: c.out == _RUN, cap, (g_norm, target), ctx.compact)
   return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
 
 
 def _run_static(s: _Static, feas_only, ctx: _Ctx, cap) -> _Static:
   body = jax.vmap(functools.partial(_static_body, ctx=ctx))
-  return _masked_while(lambda c: body(c, feas_only), s, lambda c: ~c.done, cap)
+  return _masked_while(body, s, lambda c: ~c.done, cap, (feas_only,), ctx.compact)
 
 
 def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
@@ -692,7 +718,7 @@ def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
 
 def _run_repair(w: _Walk, ctx: _Ctx, cap) -> _Walk:
   body = jax.vmap(functools.partial(_repair_body, ctx=ctx))
-  w = _masked_while(body, w, lambda c: c.out == _RUN, cap)
+  w = _masked_while(body, w, lambda c: c.out == _RUN, cap, (), ctx.compact)
   return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
 
 

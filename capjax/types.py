@@ -221,6 +221,15 @@ class Config:
   bland_after: int = 4
   chunk_size: Optional[int] = None
   angular_momentum_rate_max: float = 0.0
+  compact: Optional[int] = None
+
+  def compact_sizes(self, batch: int) -> tuple:
+    """Sub-batch sizes for the tails of the loops of one chunk of ``batch`` states (see ``compact``)."""
+    k = self.compact if self.compact is not None else 0
+    sizes = []
+    while k >= 2 and batch // k ** (len(sizes) + 1) >= 8 and len(sizes) < 2:
+      sizes.append(batch // k ** (len(sizes) + 1))
+    return tuple(sizes)
 
   def chunk(self) -> int:
     """The chunk size in force on the default backend."""

@@ -1,9 +1,12 @@
 """Quick accelerator timing: states/s of capjax.capturability on tiled random stances.
 
-    python scripts/gpu_quick.py [sizes...]
+    python scripts/gpu_quick.py [sizes...] [--compact K ...]
+
+``--compact`` times each ``capjax.Config(compact=K)`` ("none": off) at every
+size and dtype, and checks that its statuses and margins equal the first one's.
 """
 
-import sys
+import argparse
 import time
 
 import jax
@@ -27,22 +30,33 @@ def tiled(pool, n, dtype):
 
 
 def main():
-  sizes = [int(s) for s in sys.argv[1:]] or [100_000, 1_000_000]
+  p = argparse.ArgumentParser()
+  p.add_argument("sizes", type=int, nargs="*", default=[100_000, 1_000_000])
+  p.add_argument("--compact", nargs="+", default=["none"], help="Config.compact values to compare (none: off)")
+  args = p.parse_args()
   print(f"device: {jax.devices()[0].device_kind}", flush=True)
   pool = scenarios.random_multi_contact(jax.random.PRNGKey(0), 2000, 2)
   for dtype in (jnp.float32, jnp.float64):
-    for n in sizes:
+    for n in args.sizes:
       com, vel, ct, _ = tiled(pool, n, dtype)
-      t = time.perf_counter()
-      r = jax.block_until_ready(capjax.capturability(com, vel, ct))
-      first = time.perf_counter() - t
-      best = 1e9
-      for _ in range(3):
+      first_result = None
+      for k in args.compact:
+        config = capjax.Config(compact=None if k == "none" else int(k))
+        fn = jax.jit(lambda com, vel, ct: capjax.capturability(com, vel, ct, config=config))
         t = time.perf_counter()
-        jax.block_until_ready(capjax.capturability(com, vel, ct))
-        best = min(best, time.perf_counter() - t)
-      print(f"{jnp.dtype(dtype).name} n={n}: first call {first:.1f} s, warm {best * 1e3:.1f} ms, "
-            f"{n / best:,.0f} states/s, statuses {np.bincount(np.asarray(r.status), minlength=14).tolist()}", flush=True)
+        r = jax.block_until_ready(fn(com, vel, ct))
+        first = time.perf_counter() - t
+        best = 1e9
+        for _ in range(3):
+          t = time.perf_counter()
+          jax.block_until_ready(fn(com, vel, ct))
+          best = min(best, time.perf_counter() - t)
+        status, margin = np.asarray(r.status), np.asarray(r.margin)
+        first_result = first_result or (status, margin)
+        same = np.array_equal(status, first_result[0]) and np.array_equal(margin, first_result[1])
+        print(f"{jnp.dtype(dtype).name} n={n} compact={k}: first call {first:.1f} s, warm {best * 1e3:.1f} ms, "
+              f"{n / best:,.0f} states/s, statuses {np.bincount(status, minlength=14).tolist()}, "
+              f"equal to compact={args.compact[0]}: {same}", flush=True)
 
 
 if __name__ == "__main__":
