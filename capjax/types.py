@@ -207,6 +207,15 @@ class Config:
       vertices of the box of rates, and a 7th row that makes their weights a
       convex combination; the static interval keeps the paper's LP, since a
       flywheel cannot hold a torque at rest forever. Needs ``mass``.
+    compact: tail compaction of the loops, a factor ``k`` (``None``: off). A
+      vmapped loop runs every lane until the chunk's slowest state is done,
+      and iteration counts have a long tail (the most pivots are about 3x the
+      mean on random stances). With ``k``, once at most ``chunk / k`` states
+      still run a stage's loop they are gathered into a batch of that size,
+      and again at ``chunk / k**2`` (sizes of at least 8 states), so the tail
+      costs the lanes in it. Results are bitwise the same; each loop body is
+      compiled once per size, so compilation takes longer
+      (``docs/benchmarks.md`` has the measured trade-off).
 
   The defaults are the ones tests and benchmarks use.
   """

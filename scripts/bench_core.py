@@ -84,11 +84,13 @@ def time_warm(fn, min_time: float, max_time: float) -> list:
 
 
 def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, result_path: str,
-               baselines: bool = True) -> None:
+               baselines: bool = True, compact=None, chunk_size=None) -> None:
   import jax
 
   jax.config.update("jax_enable_x64", dtype_name == "float64")
   import capjax
+
+  config = capjax.Config(compact=compact, chunk_size=chunk_size)
 
   sources = source_hash()
   dtype = np.dtype(dtype_name)
@@ -107,7 +109,7 @@ def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, r
       # (jitted with the states as arguments: closed-over arrays would be
       # folded into the program as constants).
       fns = {
-          "capturability": lambda x, c: capjax.capturability(x["com"], x["com_vel"], c, x["mass"]),
+          "capturability": lambda x, c: capjax.capturability(x["com"], x["com_vel"], c, x["mass"], config=config),
           "cp_convex_hull": lambda x, c: capjax.capture_point_margin(x["com"], x["com_vel"], c, "convex_hull"),
           "cp_support_polygon": lambda x, c: capjax.capture_point_margin(x["com"], x["com_vel"], c,
                                                                          "support_polygon"),
@@ -137,7 +139,7 @@ def run_worker(dtype_name: str, pools_path: str, sizes: list, min_time: float, r
         log(f"[{dtype_name}] {fn_name:>18} {setting:>2} contacts, batch {size:>6}: first call {first:6.2f} s, "
             f"warm {med * 1e3:9.2f} ms x{len(warm)}, {size / med:10.0f} states/s")
   info = dict(backend=jax.default_backend(), devices=[str(d) for d in jax.devices()], jax=jax.__version__,
-              jaxlib=_jaxlib_version(), config=repr(capjax.Config()), sources=sources)
+              jaxlib=_jaxlib_version(), config=repr(config), sources=sources)
   Path(result_path).write_text(json.dumps(dict(rows=rows, info=info)))
 
 
@@ -360,6 +362,8 @@ def parse_args(argv=None):
   p.add_argument("--min-time", type=float, help=f"seconds of warm runs per measurement (default: "
                  f"{FULL['min_time']}; --quick: {QUICK['min_time']})")
   p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--compact", type=int, help="capjax.Config.compact of the engine (default: its default)")
+  p.add_argument("--chunk-size", type=int, help="capjax.Config.chunk_size of the engine (default: its default)")
   p.add_argument("--no-baselines", dest="baselines", action="store_false",
                  help="time the engine only (not the capture-point baselines and the robustness LP)")
   p.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks.md")
@@ -383,7 +387,8 @@ OTHER_SECTIONS = "<!-- other benchmarks: kept by scripts/bench_core.py -->"
 def main(argv=None) -> int:
   args = parse_args(argv)
   if args.worker:
-    run_worker(args.worker, args.pools_file, args.sizes, args.min_time, args.result_file, args.baselines)
+    run_worker(args.worker, args.pools_file, args.sizes, args.min_time, args.result_file, args.baselines,
+               args.compact, args.chunk_size)
     return 0
   command = shlex.join(["python", "scripts/bench_core.py", *(sys.argv[1:] if argv is None else argv)])
   t_start = time.perf_counter()
@@ -414,6 +419,9 @@ def main(argv=None) -> int:
              "--sizes", *map(str, args.sizes), "--min-time", str(args.min_time)]
       if not args.baselines:
         cmd.append("--no-baselines")
+      for flag, value in (("--compact", args.compact), ("--chunk-size", args.chunk_size)):
+        if value is not None:
+          cmd += [flag, str(value)]
       subprocess.run(cmd, check=True)
       result = json.loads(Path(result_file).read_text())
       rows += result["rows"]

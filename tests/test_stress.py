@@ -52,3 +52,19 @@ def test_chunked_equals_one_call_and_keeps_order(testdata):
     np.testing.assert_array_equal(getattr(part, f), np.asarray(getattr(whole, f)))
   for f in ("margin", "alpha_end", "final_com", "stop_time"):  # other chunk shapes may round differently
     np.testing.assert_allclose(getattr(part, f), np.asarray(getattr(whole, f)), rtol=1e-9, atol=1e-12)
+
+
+def test_compacting_the_loops_tails_changes_no_result():
+  # 3 contacts: every stage runs, C3.3 restarts included; a low cap puts some states in MAX_ITERATIONS
+  # while they are in the compacted tail.
+  st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(7), 512, 3)
+  plain = capjax.Config(chunk_size=256, max_iterations=30)
+  compact = capjax.Config(chunk_size=256, max_iterations=30, compact=4)
+  assert compact.compact_sizes(256) == (64, 16)
+  a = capjax.capturability(st, config=plain)
+  b = capjax.capturability(st, config=compact)
+  status = np.asarray(a.status)
+  assert np.sum(status == Status.MAX_ITERATIONS) > 0 and np.sum(status != Status.MAX_ITERATIONS) > 400
+  assert len(np.unique(status)) >= 4
+  for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
