@@ -381,7 +381,7 @@ def _without_flywheel(W, K: int):
   return W.at[..., 3:6, 4 * K:].set(0.0) if W.shape[-2] > simplex.N_ROWS else W
 
 
-def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, config: Config) -> Result:
+def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, config: Config, compact=()) -> Result:
   """Judges a flat batch ``(B, ...)`` of states."""
   dt = com.dtype
   tol = config.tol(dt)
@@ -389,7 +389,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   has_fw = config.angular_momentum_rate_max > 0
   layout = simplex.Layout(4 * K + 9, simplex.N_ROWS + 1) if has_fw else simplex.Layout(4 * K)
   ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after,
-             compact=config.compact_sizes(com.shape[0]))
+             compact=compact)
   cap = config.max_iterations
   P = config.max_pieces
   g_norm = jnp.linalg.norm(gravity, axis=-1)
@@ -744,9 +744,10 @@ def _capturability_flat(com, com_vel, contacts, gravity, mass, config):
   invalid = invalid | ~(jnp.isfinite(mass) & (mass > 0))
   mass = jnp.where(invalid, 1.0, mass)  # the flywheel's bound divides by it
   gravity = jnp.where(jnp.isfinite(gravity), gravity, jnp.array([0.0, 0.0, -9.81], gravity.dtype))
-  solve = functools.partial(_solve_batch, config=config)
+  n, chunk = com.shape[0], config.chunk()
+  solve = functools.partial(_solve_batch, config=config, compact=config.compact_sizes(min(n, chunk), n))
   args = (com, com_vel, contacts, gravity, mass, invalid)
-  return map_chunks(solve, args, config.chunk())
+  return map_chunks(solve, args, chunk)
 
 
 def _concrete(x) -> bool:
@@ -805,6 +806,8 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
                      f"{config.angular_momentum_rate_max}")
   if config.angular_momentum_rate_max > 0 and mass is None:
     raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
+  if config.compact is not None and not (isinstance(config.compact, int) and config.compact >= 0):
+    raise ValueError(f"Config.compact must be None (auto), 0 (off) or a factor >= 2, got {config.compact!r}")
   com = jnp.asarray(com)
   for name, x in (("com", com), ("com_vel", com_vel), ("contacts.points", contacts.points),
                   ("contacts.normals", contacts.normals), ("contacts.mu", contacts.mu)):

@@ -174,6 +174,10 @@ class Result:
   n_pieces: jax.Array
 
 
+#: Calls of at least this many states get tail compaction by default on CPU (``Config.compact``).
+_AUTO_COMPACT_FROM = 4096
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
   """Static settings of the engine (hashable: a jit static argument).
@@ -207,15 +211,19 @@ class Config:
       vertices of the box of rates, and a 7th row that makes their weights a
       convex combination; the static interval keeps the paper's LP, since a
       flywheel cannot hold a torque at rest forever. Needs ``mass``.
-    compact: tail compaction of the loops, a factor ``k`` (``None``: off). A
-      vmapped loop runs every lane until the chunk's slowest state is done,
-      and iteration counts have a long tail (the most pivots are about 3x the
-      mean on random stances). With ``k``, once at most ``chunk / k`` states
-      still run a stage's loop they are gathered into a batch of that size,
-      and again at ``chunk / k**2`` (sizes of at least 8 states), so the tail
-      costs the lanes in it. Results are bitwise the same; each loop body is
-      compiled once per size, so compilation takes longer
-      (``docs/benchmarks.md`` has the measured trade-off).
+    compact: tail compaction of the loops, a factor ``k`` (0: off). A vmapped
+      loop runs every lane until the chunk's slowest state is done, and
+      iteration counts have a long tail (the most pivots are about 3x the mean
+      on random stances). With ``k``, once at most ``chunk / k`` states still
+      run a stage's loop they are gathered into a batch of that size, and
+      again at ``chunk / k**2`` (sizes of at least 8 states), so the tail costs
+      the lanes in it. Results are bitwise the same. Each loop body is
+      compiled once per size, so compilation takes longer: on the 2-core CPU,
+      ``k = 4`` gave 1.5-2x the states/s at batch 1e5 for 5-8 s more
+      compilation (``docs/benchmarks.md``). ``None`` (default): 4 on CPU for
+      calls of at least 4,096 states (where the time saved repays the
+      compilation within a few calls), else off; off on accelerators, where
+      it is not measured yet.
 
   The defaults are the ones tests and benchmarks use.
   """
@@ -232,12 +240,14 @@ class Config:
   angular_momentum_rate_max: float = 0.0
   compact: Optional[int] = None
 
-  def compact_sizes(self, batch: int) -> tuple:
-    """Sub-batch sizes for the tails of the loops of one chunk of ``batch`` states (see ``compact``)."""
-    k = self.compact if self.compact is not None else 0
+  def compact_sizes(self, chunk: int, total: Optional[int] = None) -> tuple:
+    """Sub-batch sizes for the loops' tails in a chunk of ``chunk`` states (of ``total`` in the call)."""
+    k = self.compact
+    if k is None:  # auto: measured on CPU only (docs/benchmarks.md)
+      k = 4 if jax.default_backend() == "cpu" and (total or chunk) >= _AUTO_COMPACT_FROM else 0
     sizes = []
-    while k >= 2 and batch // k ** (len(sizes) + 1) >= 8 and len(sizes) < 2:
-      sizes.append(batch // k ** (len(sizes) + 1))
+    while k >= 2 and chunk // k ** (len(sizes) + 1) >= 8 and len(sizes) < 2:
+      sizes.append(chunk // k ** (len(sizes) + 1))
     return tuple(sizes)
 
   def chunk(self) -> int:

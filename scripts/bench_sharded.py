@@ -19,13 +19,14 @@ takes the backend's default chunk, or less where the batch would leave
 devices idle (``batch / (2 N)``); every device count runs with the same
 chunk, so the efficiency measures the sharding alone.
 
-Forced host devices (``XLA_FLAGS=--xla_force_host_platform_device_count=N``
-on CPU) share the machine's cores: the script runs there, but its numbers
-are no scaling result. On CPU the script pins itself to one core for the MJX
-rollout (as ``capjax label`` does, see :mod:`capjax.mjx.experiment`) unless
-``--all-cpus`` is given.
+On CPU, forced host devices (``XLA_FLAGS=--xla_force_host_platform_device_count=N``)
+each run their slice on a thread of their own, so with one device per core they
+measure how much of the machine's cores one device leaves unused (pass
+``--all-cpus --skip-mjx``). Otherwise the script pins itself to one core for the
+MJX rollout (as ``capjax label`` does, see :mod:`capjax.mjx.experiment`).
 
-  XLA_FLAGS=--xla_force_host_platform_device_count=2 python scripts/bench_sharded.py --batch 2000
+  XLA_FLAGS=--xla_force_host_platform_device_count=2 python scripts/bench_sharded.py --batch 100000 \
+      --contacts 2 --skip-mjx --all-cpus --engine-chunk 1024 --compact 4     # a 2-core CPU
   python scripts/bench_sharded.py --batch 4000000 --envs 1024 --steps 500     # several GPUs
 """
 
@@ -48,6 +49,7 @@ def _args(argv=None):
   ap.add_argument("--devices", default="all", help="comma-separated device counts, or 'all' (1 .. N)")
   ap.add_argument("--engine-chunk", default="auto", help="Config.chunk_size, or 'auto' (see above)")
   ap.add_argument("--chunk-size", type=int, default=None, help="states per device per call (default: one call)")
+  ap.add_argument("--compact", type=int, default=None, help="Config.compact (default: off)")
   ap.add_argument("--repeats", type=int, default=3, help="warm calls per measurement (best is kept)")
   ap.add_argument("--envs", type=int, default=32, help="MJX rollouts (default 32)")
   ap.add_argument("--steps", type=int, default=100, help="simulated steps per rollout (default 100)")
@@ -83,8 +85,8 @@ def main(argv=None) -> int:
 
   def config_for(n_states):
     if args.engine_chunk != "auto":
-      return capjax.Config(chunk_size=int(args.engine_chunk))
-    return capjax.Config(chunk_size=max(1, min(base_chunk, n_states // (2 * n_max))))
+      return capjax.Config(chunk_size=int(args.engine_chunk), compact=args.compact)
+    return capjax.Config(chunk_size=max(1, min(base_chunk, n_states // (2 * n_max))), compact=args.compact)
 
   meshes = {d: jax.make_mesh((d,), ("batch",), devices=local[:d]) for d in counts}
   rows = []

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import capjax
 from capjax import Status
@@ -68,3 +69,15 @@ def test_compacting_the_loops_tails_changes_no_result():
   assert len(np.unique(status)) >= 4
   for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_compaction_defaults_and_errors():
+  auto = capjax.Config()
+  # On CPU: on for calls of 4,096 states or more, in the chunks they are split into.
+  assert auto.compact_sizes(256, 4096) == (64, 16) and auto.compact_sizes(256, 4095) == ()
+  assert capjax.Config(compact=0).compact_sizes(256, 10**6) == ()
+  assert capjax.Config(compact=8).compact_sizes(100) == (12,)  # no sub-batch under 8 states
+  st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(0), 4, 2)
+  for bad in (-1, 2.5):
+    with pytest.raises(ValueError, match="Config.compact"):
+      capjax.capturability(st, config=capjax.Config(compact=bad))
