@@ -806,7 +806,8 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
                      f"{config.angular_momentum_rate_max}")
   if config.angular_momentum_rate_max > 0 and mass is None:
     raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
-  if config.compact is not None and not (isinstance(config.compact, int) and config.compact >= 0):
+  if config.compact is not None and not (isinstance(config.compact, int) and config.compact != 1
+                                         and config.compact >= 0):
     raise ValueError(f"Config.compact must be None (auto), 0 (off) or a factor >= 2, got {config.compact!r}")
   com = jnp.asarray(com)
   for name, x in (("com", com), ("com_vel", com_vel), ("contacts.points", contacts.points),

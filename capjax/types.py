@@ -219,7 +219,7 @@ class Config:
       again at ``chunk / k**2`` (sizes of at least 8 states), so the tail costs
       the lanes in it. Results are bitwise the same. Each loop body is
       compiled once per size, so compilation takes longer: on the 2-core CPU,
-      ``k = 4`` gave 1.5-2x the states/s at batch 1e5 for 5-8 s more
+      ``k = 4`` gave 1.4-2x the states/s at batch 1e5 for 3-9 s more
       compilation (``docs/benchmarks.md``). ``None`` (default): 4 on CPU for
       calls of at least 4,096 states (where the time saved repays the
       compilation within a few calls), else off; off on accelerators, where

@@ -162,6 +162,7 @@ def time_sub_batch(P, q, A, l, u, warm, s):
 
   @jax.jit
   def iterations(K_inv, A, q, l, u, x):
+    # The operations of qp.solve_qp's iteration with a fixed rho and alpha: a stand-in for timing only.
     def one(K_inv, A, q, l, u, x):
       def it(_, c):
         x, z, y = c

@@ -143,7 +143,9 @@ def main(argv=None) -> int:
                                   f"every {args.record_every} steps"),
   ]
   if local[0].platform == "cpu" and len(local) > 1:
-    lines.append(f"- **{len(local)} forced host devices share {_cores()} CPU core(s): not a scaling result**")
+    lines.append(f"- {len(local)} forced host devices on {_cores()} CPU core(s): each device runs its slice on a "
+                 "thread of its own, so the speed-up is how much of the cores one device leaves idle, not a "
+                 "scaling result of separate devices")
   lines += ["",
             "| part | devices | device kind | states | engine chunk | first call [s] | warm [s] | states/s "
             "| speed-up | efficiency |",

@@ -78,6 +78,6 @@ def test_compaction_defaults_and_errors():
   assert capjax.Config(compact=0).compact_sizes(256, 10**6) == ()
   assert capjax.Config(compact=8).compact_sizes(100) == (12,)  # no sub-batch under 8 states
   st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(0), 4, 2)
-  for bad in (-1, 2.5):
+  for bad in (-1, 1, 2.5):
     with pytest.raises(ValueError, match="Config.compact"):
       capjax.capturability(st, config=capjax.Config(compact=bad))
