@@ -2,8 +2,12 @@
 
     python scripts/gpu_quick.py [sizes...] [--compact K ...]
 
-``--compact`` times each ``capjax.Config(compact=K)`` ("none": off) at every
-size and dtype, and checks that its statuses and margins equal the first one's.
+``--compact`` times each ``capjax.Config(compact=K)`` (0: off, "auto": the
+default) at every size and dtype, and checks that its statuses and margins
+equal the first one's.
+
+  python scripts/gpu_quick.py 1000000 --compact 0 4 8
+
 """
 
 import argparse
@@ -32,7 +36,7 @@ def tiled(pool, n, dtype):
 def main():
   p = argparse.ArgumentParser()
   p.add_argument("sizes", type=int, nargs="*", default=[100_000, 1_000_000])
-  p.add_argument("--compact", nargs="+", default=["none"], help="Config.compact values to compare (none: off)")
+  p.add_argument("--compact", nargs="+", default=["auto"], help="Config.compact values to compare (0: off)")
   args = p.parse_args()
   print(f"device: {jax.devices()[0].device_kind}", flush=True)
   pool = scenarios.random_multi_contact(jax.random.PRNGKey(0), 2000, 2)
@@ -41,7 +45,7 @@ def main():
       com, vel, ct, _ = tiled(pool, n, dtype)
       first_result = None
       for k in args.compact:
-        config = capjax.Config(compact=None if k == "none" else int(k))
+        config = capjax.Config(compact=None if k == "auto" else int(k))
         fn = jax.jit(lambda com, vel, ct: capjax.capturability(com, vel, ct, config=config))
         t = time.perf_counter()
         r = jax.block_until_ready(fn(com, vel, ct))
