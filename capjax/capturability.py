@@ -673,21 +673,20 @@ def _masked_while(body, carry, running, cap, args=(), compact=()):
   def live(c):
     return running(c) & (c.n_iter < cap)
 
-  def loop(c, args, until):
-    def step(x):
-      c, args = x
+  def loop(c, until):
+    def step(c):
       on = live(c)
       new = body(c, *args)
       keep = lambda a, b: jnp.where(on.reshape(on.shape + (1,) * (a.ndim - 1)), a, b)
-      return jax.tree_util.tree_map(keep, new, c), args
+      return jax.tree_util.tree_map(keep, new, c)
 
-    return jax.lax.while_loop(lambda x: jnp.sum(live(x[0])) > until, step, (c, args))[0]
+    return jax.lax.while_loop(lambda c: jnp.sum(live(c)) > until, step, c)
 
   B = running(carry).shape[0]
   sizes = [k for k in compact if k < B]
   if not sizes:
-    return loop(carry, args, 0)
-  c = loop(carry, args, sizes[0])
+    return loop(carry, 0)
+  c = loop(carry, sizes[0])
   # Padding slots copy the last state; they compute a lane's steps twice and are dropped.
   idx = jnp.nonzero(live(c), size=sizes[0], fill_value=B)[0]
   g = jnp.minimum(idx, B - 1)
@@ -806,8 +805,7 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
                      f"{config.angular_momentum_rate_max}")
   if config.angular_momentum_rate_max > 0 and mass is None:
     raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
-  if config.compact is not None and not (isinstance(config.compact, int) and config.compact != 1
-                                         and config.compact >= 0):
+  if config.compact not in (None, 0) and not (isinstance(config.compact, int) and config.compact >= 2):
     raise ValueError(f"Config.compact must be None (auto), 0 (off) or a factor >= 2, got {config.compact!r}")
   com = jnp.asarray(com)
   for name, x in (("com", com), ("com_vel", com_vel), ("contacts.points", contacts.points),

@@ -245,10 +245,7 @@ class Config:
     k = self.compact
     if k is None:  # auto: measured on CPU only (docs/benchmarks.md)
       k = 4 if jax.default_backend() == "cpu" and (total or chunk) >= _AUTO_COMPACT_FROM else 0
-    sizes = []
-    while k >= 2 and chunk // k ** (len(sizes) + 1) >= 8 and len(sizes) < 2:
-      sizes.append(chunk // k ** (len(sizes) + 1))
-    return tuple(sizes)
+    return tuple(chunk // k ** i for i in (1, 2) if k >= 2 and chunk // k ** i >= 8)
 
   def chunk(self) -> int:
     """The chunk size in force on the default backend."""

@@ -49,7 +49,7 @@ def _args(argv=None):
   ap.add_argument("--devices", default="all", help="comma-separated device counts, or 'all' (1 .. N)")
   ap.add_argument("--engine-chunk", default="auto", help="Config.chunk_size, or 'auto' (see above)")
   ap.add_argument("--chunk-size", type=int, default=None, help="states per device per call (default: one call)")
-  ap.add_argument("--compact", type=int, default=None, help="Config.compact (default: off)")
+  ap.add_argument("--compact", type=int, default=None, help="Config.compact (default: the engine's auto)")
   ap.add_argument("--repeats", type=int, default=3, help="warm calls per measurement (best is kept)")
   ap.add_argument("--envs", type=int, default=32, help="MJX rollouts (default 32)")
   ap.add_argument("--steps", type=int, default=100, help="simulated steps per rollout (default 100)")
