@@ -174,8 +174,10 @@ class Result:
   n_pieces: jax.Array
 
 
-#: Calls of at least this many states get tail compaction by default on CPU (``Config.compact``).
-_AUTO_COMPACT_FROM = 4096
+#: Calls of at least this many states get tail compaction by default (``Config.compact``), on CPU and on
+#: accelerators: where it was measured to repay its extra compilation within a few calls (CPU, batch 1e5),
+#: and where the calls are large enough to be worth it (GPU, measured at 1e6 only).
+_AUTO_COMPACT_FROM = {"cpu": 4096, "accelerator": 1 << 18}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,10 +222,12 @@ class Config:
       the lanes in it. Results are bitwise the same. Each loop body is
       compiled once per size, so compilation takes longer: on the 2-core CPU,
       ``k = 4`` gave 1.4-2x the states/s at batch 1e5 for 3-9 s more
-      compilation (``docs/benchmarks.md``). ``None`` (default): 4 on CPU for
-      calls of at least 4,096 states (where the time saved repays the
-      compilation within a few calls), else off; off on accelerators, where
-      it is not measured yet.
+      compilation; on one H100 at batch 1e6, 3.0x in float32 and 1.8x in
+      float64 for 8-9 s more (``docs/benchmarks.md``). ``None`` (default): 4
+      for calls of at least 4,096 states on CPU (where the time saved repays
+      the compilation within a few calls) and of at least 2**18 states on
+      accelerators (measured at 1e6 only; a one-off call there pays more in
+      compilation than it saves: pass 0), else off.
 
   The defaults are the ones tests and benchmarks use.
   """
@@ -243,8 +247,9 @@ class Config:
   def compact_sizes(self, chunk: int, total: Optional[int] = None) -> tuple:
     """Sub-batch sizes for the loops' tails in a chunk of ``chunk`` states (of ``total`` in the call)."""
     k = self.compact
-    if k is None:  # auto: measured on CPU only (docs/benchmarks.md)
-      k = 4 if jax.default_backend() == "cpu" and (total or chunk) >= _AUTO_COMPACT_FROM else 0
+    if k is None:  # auto (docs/benchmarks.md)
+      start = _AUTO_COMPACT_FROM["cpu" if jax.default_backend() == "cpu" else "accelerator"]
+      k = 4 if (total or chunk) >= start else 0
     return tuple(chunk // k ** i for i in (1, 2) if k >= 2 and chunk // k ** i >= 8)
 
   def chunk(self) -> int:

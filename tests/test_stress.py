@@ -71,11 +71,16 @@ def test_compacting_the_loops_tails_changes_no_result():
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_compaction_defaults_and_errors():
+def test_compaction_defaults_and_errors(monkeypatch):
   auto = capjax.Config()
   # On CPU: on for calls of 4,096 states or more, in the chunks they are split into.
   assert auto.compact_sizes(256, 4096) == (64, 16) and auto.compact_sizes(256, 4095) == ()
   assert capjax.Config(compact=0).compact_sizes(256, 10**6) == ()
+  # On an accelerator (measured there at 1e6 states): on from 2**18 states.
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  assert auto.compact_sizes(1 << 18, 1 << 18) == (1 << 16, 1 << 14)
+  assert auto.compact_sizes((1 << 18) - 1, (1 << 18) - 1) == ()
+  monkeypatch.undo()
   assert capjax.Config(compact=8).compact_sizes(100) == (12,)  # no sub-batch under 8 states
   st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(0), 4, 2)
   for bad in (-1, 1, 2.5):
