@@ -367,6 +367,7 @@ def parse_args(argv=None):
   p.add_argument("--no-baselines", dest="baselines", action="store_false",
                  help="time the engine only (not the capture-point baselines and the robustness LP)")
   p.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks.md")
+  p.add_argument("--json", type=Path, help="also write the measured rows (and the reference's) here")
   p.add_argument("--worker", metavar="DTYPE", help=argparse.SUPPRESS)  # internal: one dtype's subprocess
   p.add_argument("--pools-file", help=argparse.SUPPRESS)
   p.add_argument("--result-file", help=argparse.SUPPRESS)
@@ -435,6 +436,8 @@ def main(argv=None) -> int:
   old = args.out.read_text() if args.out.exists() else ""
   rest = old[old.index(OTHER_SECTIONS):] if OTHER_SECTIONS in old else ""
   args.out.write_text(text + ("\n" + rest if rest else ""))
+  if args.json:
+    args.json.write_text(json.dumps(dict(rows=rows, infos=infos, refs=refs, command=command), indent=1))
   print(text)
   log(f"wrote {args.out}")
   return 0

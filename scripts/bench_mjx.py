@@ -53,7 +53,13 @@ def main(argv=None):
   p.add_argument("--repeats", type=int, default=2)
   p.add_argument("--float32", action="store_true", help="simulate and label in float32 (default float64)")
   p.add_argument("--out", type=Path, default=ROOT / "out" / "bench_mjx")
+  p.add_argument("--all-cpus", action="store_true",
+                 help="do not pin the process to one CPU core (on CPU, multi-threaded MJX rollouts can hang: "
+                      "capjax.mjx.experiment)")
   args = p.parse_args(argv)
+  if not args.all_cpus:
+    from capjax.mjx.experiment import pin_to_one_cpu
+    pin_to_one_cpu()  # acts only on a CPU-only machine, before JAX starts
   import jax
   if not args.float32:
     jax.config.update("jax_enable_x64", True)
