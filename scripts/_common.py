@@ -114,6 +114,30 @@ def add_trial_arguments(p, out: Path, chunk: int, chunk_help: str) -> None:
   p.add_argument("--start", type=int, default=0, help="index of the first state of this part (see the doc)")
   p.add_argument("--merge", action="store_true", help="run nothing: report the saved parts as one run per setting")
   p.add_argument("--parts", type=Path, nargs="*", default=[], help="more folders of saved parts for --merge")
+  p.add_argument("--pause-after", type=float, default=None,
+                 help="seconds of this run after which running trials pause: their state goes to "
+                      "<out>/<part>.checkpoint.npz, the script exits with code 3, and the same command resumes")
+
+
+#: Exit code of a run whose trials paused at ``--pause-after`` (the same command resumes it).
+PAUSED_EXIT = 3
+
+
+def checkpoint_path(out: Path, setting: str, start: int) -> Path:
+  """Where the paused trials of a part are kept (``<part>.checkpoint.npz``; :func:`saved_parts` skips it)."""
+  part = part_path(out, setting, start)
+  return part.with_name(part.stem + ".checkpoint.npz")
+
+
+def finished_earlier(args, setting: str) -> bool:
+  """With ``--pause-after``: an earlier call of the same command finished this part (saved, no checkpoint left)."""
+  return (args.pause_after is not None and part_path(args.out, setting, args.start).exists()
+          and not checkpoint_path(args.out, setting, args.start).exists())
+
+
+def pause_budget(args, t_start: float):
+  """Seconds left before ``--pause-after`` (None: never pause), counted from ``t_start`` (the script's start)."""
+  return None if args.pause_after is None else max(0.0, args.pause_after - (time.perf_counter() - t_start))
 
 
 def trial_settings(args):

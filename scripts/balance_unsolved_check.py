@@ -1,6 +1,7 @@
 """Are the trials that end ``UNSOLVED`` falls? Clarabel on the QP where each one stopped.
 
   python scripts/balance_unsolved_check.py --scene flat --n 48
+  python scripts/balance_unsolved_check.py --scene flat --n 48 --qp-stages 0:1,150:0.25   # a smaller budget
 
 Samples pushed states (``capjax.balance.sampling``), runs the standard
 controller on them to the end (``capjax.balance.simulate``), rebuilds the
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import machine  # noqa: E402
+from _common import machine, qp_stages  # noqa: E402
 
 
 def main(argv=None):
@@ -34,6 +35,8 @@ def main(argv=None):
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--max-time", type=float, default=3.0)
   p.add_argument("--workers", type=int, default=1)
+  p.add_argument("--qp-stages", type=qp_stages, default=None,
+                 help="QP iteration budget per stage, e.g. 0:1,150:0.25 (default: capjax.balance.simulate.Settings)")
   args = p.parse_args(argv)
   import jax
   jax.config.update("jax_enable_x64", True)
@@ -52,7 +55,7 @@ def main(argv=None):
   model = load_scene(args.scene)
   robot = ex.robot_for(model, args.scene)
   states = sampling.sample_initial_states(args.scene, args.n, seed=args.seed, workers=args.workers)
-  settings = sim.Settings(max_time=args.max_time)
+  settings = sim.Settings(max_time=args.max_time, qp_stages=args.qp_stages or sim.Settings().qp_stages)
   program = sim.make_program(model, robot, settings)
   params = ctl.VARIANTS[0].params()
   trial = program.start(jnp.asarray(states.qpos), jnp.asarray(states.qvel))

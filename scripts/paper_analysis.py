@@ -22,7 +22,9 @@ zero angular momentum; with a straight CoM path), and write per setting:
 A setting too long for one sitting runs in parts over disjoint states, as in
 ``paper_experiment.py``: ``--start K --n N`` runs states ``K .. K+N-1`` and
 saves ``<setting>_from<K>.npz``; ``--merge`` reports every part found in
-``--out`` (and each ``--parts`` folder) as one run.
+``--out`` (and each ``--parts`` folder) as one run. A part too long for one
+call pauses with ``--pause-after S`` and resumes on the same command (exit
+code 3 while paused), as in ``paper_experiment.py``.
 
 Beyond the paper, capjax's margin with a flywheel (``--flywheel``: bounds on
 the angular momentum's rate, ``capjax.Config.angular_momentum_rate_max``) is
@@ -34,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +45,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import (add_trial_arguments, machine, part_path, part_states, replace_section,  # noqa: E402
-                     saved_parts, trial_settings)
+from _common import (PAUSED_EXIT, add_trial_arguments, checkpoint_path, finished_earlier, machine,  # noqa: E402
+                     part_path, part_states, pause_budget, replace_section, saved_parts, trial_settings)
 
 
 def parse(argv=None):
@@ -52,6 +55,8 @@ def parse(argv=None):
   add_trial_arguments(p, ROOT / "out" / "analysis", 20,
                       "control steps per device call (and between recorded CoM points)")
   p.add_argument("--n-paths", type=int, default=100, help="CoM paths per class for Fig. 7")
+  p.add_argument("--controllers", nargs="+", default=None,
+                 help="names of capjax.balance.controller.ANALYSIS_VARIANTS to run (default: all; standard first)")
   p.add_argument("--flywheel", type=float, nargs="*", default=[10.0, 30.0, 100.0],
                  help="flywheel bounds [N m] (capjax.Config.angular_momentum_rate_max) whose margins are scored too")
   p.add_argument("--rescore", action="store_true",
@@ -150,13 +155,26 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
   from capjax.balance import analysis as an
   from capjax.balance import experiment as ex
+  from capjax.balance import simulate as sim
   from capjax.mjx.scenes import load_scene
 
+  t_start = time.perf_counter()
   settings = args.settings or list(an.SETTINGS)
+  from capjax.balance.controller import ANALYSIS_VARIANTS
+  by_name = {v.name: v for v in ANALYSIS_VARIANTS}
+  names = args.controllers or list(by_name)
+  if names[0] != "standard" or any(n not in by_name for n in names):
+    raise SystemExit(f"--controllers: names of {sorted(by_name)}, starting with standard (Fig. 7's paths and the "
+                     "flywheel are scored on it)")
+  variants = tuple(by_name[n] for n in names)
   sim_settings = trial_settings(args)
   args.out.mkdir(parents=True, exist_ok=True)
   summaries = []
+  paused = None
   for setting in settings:
+    if paused:
+      print(f"[{setting}] not started: {paused} paused", flush=True)
+      continue
     scene = an.SETTINGS[setting]
     if args.merge:
       parts = saved_parts([args.out, *args.parts], setting)
@@ -169,7 +187,10 @@ def main(argv=None):
     else:
       states = part_states(setting, scene, args)
       saved = part_path(args.out, setting, args.start)
-      if args.rescore:
+      if finished_earlier(args, setting):
+        r = an.load_result(saved)
+        print(f"[{setting}] finished in an earlier call: loaded {saved}", flush=True)
+      elif args.rescore:
         r = an.load_result(saved)
         robot = ex.robot_for(load_scene(scene), scene)
         again = an.flywheel_margins(states, robot, [0.0])[0.0]
@@ -177,9 +198,15 @@ def main(argv=None):
           raise SystemExit(f"[{setting}] these states are not the saved run's (margins differ): check --n, --seed")
         r.flywheel.update(an.flywheel_margins(states, robot, args.flywheel))
       else:
-        r = an.run_analysis(setting, states, sim_settings, n_paths=args.n_paths, seed=args.seed,
-                            progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots,
-                            flywheel_rates=args.flywheel)
+        try:
+          r = an.run_analysis(setting, states, sim_settings, variants=variants, n_paths=args.n_paths, seed=args.seed,
+                              progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots,
+                              flywheel_rates=args.flywheel, checkpoint=checkpoint_path(args.out, setting, args.start),
+                              pause_after=pause_budget(args, t_start))
+        except sim.Paused as e:
+          print(f"[{setting}] {e}", flush=True)
+          paused = setting
+          continue
       an.save_result(r, saved)
     s = an.summarize(r)
     summaries.append(s)
@@ -193,10 +220,13 @@ def main(argv=None):
   command = "python scripts/paper_analysis.py " + " ".join(sys.argv[1:] if argv is None else argv)
   texts = [report(s, args, command) for s in summaries]
   (args.out / "report.md").write_text("\n\n".join(texts) + "\n")
-  if args.docs:
+  if args.docs:  # the settings that finished (a paused one keeps its old section)
     for s, text in zip(summaries, texts):
       replace_section(ROOT / "docs" / "results.md", *section_marks(s["setting"]), text)
   print("\n\n".join(texts))
+  if paused:
+    print(f"paused in {paused}: run the same command again (with {args.out} as it is) to resume", flush=True)
+    raise SystemExit(PAUSED_EXIT)
   return summaries
 
 

@@ -22,6 +22,13 @@ states for ``n`` are a prefix of those for a larger ``n``) and saves
   python scripts/paper_experiment.py --settings 2_coplanar --start 0 --n 2000      # call 1
   python scripts/paper_experiment.py --settings 2_coplanar --start 2000 --n 2000   # call 2
   python scripts/paper_experiment.py --merge --parts out/call1 out/call2 --docs
+
+A part too long for one call pauses instead: with ``--pause-after S`` its
+running trials are saved to ``<out>/<part>.checkpoint.npz`` after about ``S``
+seconds and the script exits with code 3; the same command, with that file
+back in ``--out``, resumes where they stopped (same results as one sitting):
+
+  python scripts/paper_experiment.py --settings 2_coplanar --n 10000 --pause-after 480   # repeat until exit 0
 """
 
 from __future__ import annotations
@@ -37,8 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import (add_trial_arguments, machine, part_path, part_states, replace_section,  # noqa: E402
-                     saved_parts, trial_settings)
+from _common import (PAUSED_EXIT, add_trial_arguments, checkpoint_path, finished_earlier, machine,  # noqa: E402
+                     part_path, part_states, pause_budget, replace_section, saved_parts, trial_settings)
 
 START, END = "<!-- paper-experiment:start -->", "<!-- paper-experiment:end -->"
 
@@ -105,11 +112,13 @@ def report(summaries, args, seconds, command) -> str:
   return "\n".join(lines)
 
 
-def _run_part(setting, args, sim_settings, variants):
+def _run_part(setting, args, sim_settings, variants, t_start):
   from capjax.balance import experiment as ex
   states = part_states(setting, ex.SETTINGS[setting], args)
   r = ex.run_setting(setting, states, sim_settings, variants,
-                     progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots)
+                     progress=lambda msg: print(f"[{setting}] {msg}", flush=True), slots=args.slots,
+                     checkpoint=checkpoint_path(args.out, setting, args.start),
+                     pause_after=pause_budget(args, t_start))
   ex.save_result(r, part_path(args.out, setting, args.start))
   return r
 
@@ -120,6 +129,7 @@ def main(argv=None):
   if not args.float32:
     jax.config.update("jax_enable_x64", True)
   from capjax.balance import experiment as ex
+  from capjax.balance import simulate as sim
   from capjax.balance.controller import VARIANTS
 
   settings = args.settings or list(ex.SETTINGS)
@@ -127,7 +137,11 @@ def main(argv=None):
   args.out.mkdir(parents=True, exist_ok=True)
   t_all = time.perf_counter()
   summaries = []
+  paused = None
   for setting in settings:
+    if paused:
+      print(f"[{setting}] not started: {paused} paused", flush=True)
+      continue
     if args.merge:
       paths = saved_parts([args.out, *args.parts], setting)
       if not paths:
@@ -138,8 +152,16 @@ def main(argv=None):
     elif args.deadline is not None and time.perf_counter() - t_all > args.deadline:
       print(f"[{setting}] skipped: past the deadline of {args.deadline:g} s", flush=True)
       continue
+    elif finished_earlier(args, setting):
+      r = ex.load_result(part_path(args.out, setting, args.start))
+      print(f"[{setting}] finished in an earlier call: loaded {part_path(args.out, setting, args.start)}", flush=True)
     else:
-      r = _run_part(setting, args, sim_settings, VARIANTS[:args.variants])
+      try:
+        r = _run_part(setting, args, sim_settings, VARIANTS[:args.variants], t_all)
+      except sim.Paused as e:
+        print(f"[{setting}] {e}", flush=True)
+        paused = setting
+        continue
     s = ex.summarize(r, args.n_sub)
     summaries.append(s)
     ex.plot_setting(r, args.out / f"paper_roc_{setting}.png", args.n_sub)
@@ -152,9 +174,12 @@ def main(argv=None):
   text = report(summaries, args, seconds, command)
   (args.out / "summary.json").write_text(json.dumps(summaries, indent=1))
   (args.out / "report.md").write_text(text + "\n")
-  if args.docs:
+  if args.docs and not paused:  # never a half-run section in the docs
     replace_section(ROOT / "docs" / "results.md", START, END, text)
   print(text)
+  if paused:
+    print(f"paused in {paused}: run the same command again (with {args.out} as it is) to resume", flush=True)
+    raise SystemExit(PAUSED_EXIT)
 
 
 if __name__ == "__main__":

@@ -187,6 +187,39 @@ def test_a_qp_left_unsolved_step_after_step_ends_the_trial(flat):
   assert list(r.outcome) == [sim.Outcome.UNSOLVED] * 2 and list(r.steps) == [3, 3], r
 
 
+def test_a_paused_run_resumes_to_the_uninterrupted_result(flat, tmp_path):
+  # pause_after=0: every call runs one chunk, saves its state and raises; the last call finishes.
+  m, mx, robot, q0, terms = flat
+  Q, V = _states(m, q0, terms, 5, seed=7, speed=1.5)
+  s = sim.Settings(max_time=0.1, chunk=25)
+  program = sim.make_program(m, robot, s)  # one compilation for all the calls below
+  run = lambda V=V, **kw: sim.best_of_variants(m, robot, Q, V, settings=s, slots=4, program=program, **kw)
+  one = run()
+  ck = tmp_path / "part.checkpoint.npz"
+  pauses = 0
+  while True:
+    try:
+      got = run(checkpoint=ck, pause_after=0.0)
+      break
+    except sim.Paused as e:
+      pauses += 1
+      assert ck.exists() and e.checkpoint == ck and 0 <= e.ended < e.total
+      assert pauses < 50
+  assert pauses >= 3 and not ck.exists()  # 4 chunks per variant at least; the finished run removes it
+  np.testing.assert_array_equal(got.outcome, one.outcome)
+  np.testing.assert_array_equal(got.solved_by, one.solved_by)
+  for (ia, a), (ib, b) in zip(got.per_variant, one.per_variant):
+    np.testing.assert_array_equal(ia, ib)
+    np.testing.assert_array_equal(a.steps, b.steps)
+    np.testing.assert_array_equal(a.qp_iterations, b.qp_iterations)
+    np.testing.assert_array_equal(a.max_drift, b.max_drift)
+  # A checkpoint resumes only its own run.
+  with pytest.raises(sim.Paused):
+    run(checkpoint=ck, pause_after=0.0)
+  with pytest.raises(ValueError, match="another run"):
+    run(V=0.5 * V, checkpoint=ck, pause_after=0.0)
+
+
 def test_queued_trials_match_one_batch(flat):
   # 6 states through 4 lanes: two wait for a lane; failed ones come back with the next variant.
   m, mx, robot, q0, terms = flat

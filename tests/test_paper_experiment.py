@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from capjax.balance import experiment as ex
 from capjax.balance import simulate as sim
@@ -70,3 +71,26 @@ def test_parts_merge_into_one_run(tmp_path):
   s = json.loads((out / "summary.json").read_text())[0]
   assert s["states"] == 65 and s["falls"] == int(a.fell.sum() + b.fell.sum())
   assert "Merged by" in (out / "report.md").read_text()
+
+
+def test_a_paused_run_resumes_on_the_same_command(tmp_path, capsys):
+  # --pause-after 0: the first call runs one chunk of 50 steps and pauses (exit code 3); the second resumes
+  # and finishes the 100-step trials; a third finds the part finished and loads it instead of running again.
+  out = tmp_path / "paper"
+  argv = ["--settings", "2_coplanar", "--n", "2", "--max-time", "0.1", "--chunk", "50", "--variants", "1",
+          "--qp-stages", "25:1,25:0.5", "--workers", "1", "--out", str(out), "--pause-after", "0"]
+  with pytest.raises(SystemExit) as e:
+    _script().main(argv)
+  assert e.value.code == 3
+  assert (out / "2_coplanar.checkpoint.npz").exists() and not (out / "2_coplanar.npz").exists()
+  _script().main(argv)
+  assert not (out / "2_coplanar.checkpoint.npz").exists()
+  first = json.loads((out / "summary.json").read_text())[0]
+  assert first["states"] == 2 and sum(first["outcomes"].values()) == 2
+  steps = np.load(out / "2_coplanar.npz")
+  capsys.readouterr()
+  _script().main(argv)
+  assert "finished in an earlier call" in capsys.readouterr().out
+  again = json.loads((out / "summary.json").read_text())[0]
+  assert again["outcomes"] == first["outcomes"] and again["variant_runs"] == first["variant_runs"]
+  np.testing.assert_array_equal(np.load(out / "2_coplanar.npz")["outcome"], steps["outcome"])

@@ -120,11 +120,15 @@ def flywheel_margins(states, robot: ctl.Robot, rates: Sequence[float]) -> Dict[f
 
 def run_analysis(setting: str, states, sim_settings: sim.Settings = sim.Settings(),
                  variants: Sequence[ctl.Variant] = ctl.ANALYSIS_VARIANTS, n_paths: int = 100, seed: int = 0,
-                 progress=None, slots: Optional[int] = None, flywheel_rates: Sequence[float] = ()) -> AnalysisResult:
+                 progress=None, slots: Optional[int] = None, flywheel_rates: Sequence[float] = (),
+                 checkpoint=None, pause_after: Optional[float] = None) -> AnalysisResult:
   """Labels ``states`` (:class:`capjax.balance.sampling.InitialStates`), runs every variant, records Fig. 7's paths.
 
   The paths have a point every ``sim_settings.chunk`` control steps: the
-  trials and the paths share one compiled program.
+  trials and the paths share one compiled program. ``checkpoint``,
+  ``pause_after``: the variants' trials pause and resume
+  (:mod:`capjax.balance.simulate`; raises :class:`~capjax.balance.simulate.Paused`);
+  the paths' reruns (at most ``2 n_paths`` trials) run to their end once those are done.
   """
   from capjax.mjx.scenes import load_scene
   scene = ex.SETTINGS[setting]
@@ -141,7 +145,7 @@ def run_analysis(setting: str, states, sim_settings: sim.Settings = sim.Settings
   t1 = time.perf_counter()
   qpos, qvel = np.asarray(states.qpos), np.asarray(states.qvel)
   runs = sim.run_variants(model, robot, qpos, qvel, variants, settings, progress=progress, program=program,
-                          slots=slots)
+                          slots=slots, checkpoint=checkpoint, pause_after=pause_after)
   outcome = {v.name: r.outcome for v, r in zip(variants, runs)}
   t2 = time.perf_counter()
   # Fig. 7: recovered by the standard controller; predicted capturable or not.

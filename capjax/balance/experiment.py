@@ -78,8 +78,13 @@ class SettingResult:
 
 
 def run_setting(setting: str, states, sim_settings: sim.Settings = sim.Settings(),
-                variants: Sequence[ctl.Variant] = ctl.VARIANTS, progress=None, slots=None) -> SettingResult:
-  """Labels ``states`` (a :class:`capjax.balance.sampling.InitialStates`) and runs the controller on them."""
+                variants: Sequence[ctl.Variant] = ctl.VARIANTS, progress=None, slots=None, checkpoint=None,
+                pause_after=None) -> SettingResult:
+  """Labels ``states`` (a :class:`capjax.balance.sampling.InitialStates`) and runs the controller on them.
+
+  ``checkpoint``, ``pause_after``: the trials pause and resume
+  (:mod:`capjax.balance.simulate`; raises :class:`~capjax.balance.simulate.Paused`).
+  """
   from capjax.mjx.scenes import load_scene
   scene = SETTINGS[setting]
   model = load_scene(scene)
@@ -88,7 +93,7 @@ def run_setting(setting: str, states, sim_settings: sim.Settings = sim.Settings(
   margins = predict(states.com, states.com_vel, states.points, states.normals, robot.mu, robot.mass, robot.gravity)
   t1 = time.perf_counter()
   gt = sim.best_of_variants(model, robot, np.asarray(states.qpos), np.asarray(states.qvel), variants, sim_settings,
-                            progress=progress, slots=slots)
+                            progress=progress, slots=slots, checkpoint=checkpoint, pause_after=pause_after)
   t2 = time.perf_counter()
   runs = []
   for idx, r in gt.per_variant:

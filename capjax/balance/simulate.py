@@ -23,15 +23,26 @@ and, between chunks, gives the lanes of ended trials to queued ones, so the
 cost follows the live trials and one batch size compiles.
 :func:`best_of_variants` is the paper's ground truth: a trial that the first
 controller fails is run again with the second, then the third.
+
+A run longer than one sitting (a device call has a time limit) pauses and
+resumes: with ``checkpoint=path`` and ``pause_after=seconds``, the queue
+saves its whole state (the running trials' carry, the queue, the results so
+far) to ``path`` once that much wall time has passed, and raises
+:class:`Paused`; the same call made again resumes from ``path`` and gives the
+results an uninterrupted run gives (same trials, same steps: the program is
+deterministic), then deletes ``path``.
 """
 
 from __future__ import annotations
 
 import collections
 import enum
+import hashlib
 import math
+import os
 import time
-from typing import Callable, NamedTuple, Optional, Sequence, Tuple
+from pathlib import Path
+from typing import Callable, NamedTuple, Optional, Sequence, Tuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -263,8 +274,54 @@ _SUMMARY = (("outcome", np.int32), ("time", float), ("steps", np.int32), ("unsol
             ("qp_iterations", np.int64), ("max_drift", float))
 
 
+class Paused(Exception):
+  """A run stopped at its ``pause_after``; its state is in ``checkpoint`` (call again with it to resume)."""
+
+  def __init__(self, checkpoint: Path, ended: int, total: int, seconds: float):
+    super().__init__(f"paused after {seconds:.0f} s with {ended} trials ended and {total - ended} to go; "
+                     f"the same call with checkpoint={str(checkpoint)!r} resumes")
+    self.checkpoint, self.ended, self.total, self.seconds = checkpoint, ended, total, seconds
+
+
+def _fingerprint(qpos, qvel, variants, settings: Settings, dtype, chain: bool, slots) -> str:
+  # A checkpoint resumes only the run it came from: same states, variants, settings, dtype, queue.
+  h = hashlib.sha256()
+  for a in (qpos, qvel):
+    h.update(np.ascontiguousarray(a, np.float64).tobytes())
+  h.update(repr((tuple(v.name for v in variants), tuple(v.params() for v in variants), settings,
+                 jnp.dtype(dtype).name, chain, slots)).encode())
+  return h.hexdigest()
+
+
+def _save_checkpoint(path: Path, fingerprint: str, trial: Trial, lane_state, lane_variant, pending, out, ran,
+                     seconds: float) -> None:
+  leaves = jax.tree_util.tree_leaves(trial)
+  arrays = {f"trial_{i}": np.asarray(x) for i, x in enumerate(leaves)}
+  arrays.update({f"out_{k}": v for k, v in out.items()})
+  tmp = path.with_name(path.name + ".tmp.npz")
+  np.savez(tmp, fingerprint=fingerprint, lane_state=lane_state, lane_variant=lane_variant,
+           pending=np.asarray(list(pending), np.int64).reshape(-1, 2), ran=ran, seconds=seconds, **arrays)
+  os.replace(tmp, path)  # never a half-written checkpoint, even if the call is killed while saving
+
+
+def _load_checkpoint(path: Path, fingerprint: str, template_fn):
+  with np.load(path) as f:
+    if str(f["fingerprint"]) != fingerprint:
+      raise ValueError(f"checkpoint {path} belongs to another run (other states, variants, settings, dtype or "
+                       "slots); delete it to start afresh")
+    lane_state, lane_variant = f["lane_state"], f["lane_variant"]
+    # The carry's structure, without running anything: that of a start on as many lanes.
+    treedef = jax.tree_util.tree_structure(jax.eval_shape(lambda: template_fn(lane_state.size)))
+    n_leaves = treedef.num_leaves
+    trial = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(f[f"trial_{i}"]) for i in range(n_leaves)])
+    out = {k: f[f"out_{k}"] for k, _ in _SUMMARY}
+    pending = collections.deque(tuple(int(x) for x in row) for row in f["pending"])
+    return trial, lane_state.copy(), lane_variant.copy(), pending, out, f["ran"].copy(), float(f["seconds"])
+
+
 def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress, dtype, program, chain: bool,
-               slots: Optional[int]):
+               slots: Optional[int], checkpoint: Optional[Union[str, Path]] = None,
+               pause_after: Optional[float] = None):
   """Runs the trials ``(state, variant)`` through a fixed batch of ``slots`` lanes.
 
   Between chunks, ended trials leave their lane and queued ones take it (one
@@ -273,6 +330,9 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
   recover is queued again with the next variant; without, every state is
   queued with every variant from the start. Once the queue is empty and
   at most a quarter of the lanes are busy, the batch shrinks (see :func:`_bucket`).
+  With ``checkpoint``, resumes from that file if it exists, and saves to it and
+  raises :class:`Paused` after a chunk that ends past ``pause_after`` seconds
+  of this call, never before the call's first chunk (see the module docstring).
 
   Returns ``(results, ran, seconds)``: ``results[k]`` is ``(len(variants), B)``
   per summary field ``k``, ``ran (len(variants), B)`` says which trials ran.
@@ -316,9 +376,28 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
       return _mark_empty(program.start(q, v, lane_params()), jnp.asarray(empty))
     return program.refill(trial, q, v, lane_params(), jnp.asarray(put), jnp.asarray(empty))
 
-  trial = fill(None, np.arange(S))
+  checkpoint = Path(checkpoint) if checkpoint is not None else None
+  fingerprint = _fingerprint(qpos, qvel, variants, settings, dtype, chain, slots) if checkpoint else ""
+  before = 0.0  # wall time of earlier calls of a resumed run
+  if checkpoint is not None and checkpoint.exists():
+    zeros = lambda n, x: jnp.zeros((n,) + x.shape[1:], dtype)
+    template = lambda n: program.start(zeros(n, qpos), zeros(n, qvel),
+                                       jax.tree_util.tree_map(lambda c: jnp.zeros(n, dtype), table))
+    trial, lane_state, lane_variant, pending, out, ran, before = _load_checkpoint(checkpoint, fingerprint, template)
+    S = lane_state.size
+    if progress:
+      progress(f"resumed from {checkpoint}: {int(ran.sum())} trials ended, {len(pending)} queued, "
+               f"{int((lane_state >= 0).sum())} running in {S} lanes, {before:.0f} s before")
+  else:
+    trial = fill(None, np.arange(S))
+  chunks = 0  # of this call: every call advances at least one chunk, so pausing always makes progress
   while (lane_state >= 0).any():
+    if pause_after is not None and checkpoint is not None and chunks and time.perf_counter() - t0 > pause_after:
+      seconds = before + time.perf_counter() - t0
+      _save_checkpoint(checkpoint, fingerprint, trial, lane_state, lane_variant, pending, out, ran, seconds)
+      raise Paused(checkpoint, int(ran.sum()), int(ran.sum() + len(pending) + (lane_state >= 0).sum()), seconds)
     trial = program.advance(trial, lane_params())
+    chunks += 1
     # Only the per-trial summaries come to the host, not the QP warm starts.
     host = {k: np.asarray(getattr(trial, k)) for k, _ in _SUMMARY}
     busy = lane_state >= 0
@@ -347,32 +426,40 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
       S = size
       # Padding lanes are copies of running trials: mark them ended.
       trial = _mark_empty(trial, jnp.asarray(lane_state < 0))
-  return out, ran, time.perf_counter() - t0
+  if checkpoint is not None and checkpoint.exists():
+    checkpoint.unlink()  # the run is complete: a later call starts afresh
+  return out, ran, before + time.perf_counter() - t0
 
 
 def run_trials(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
                variant: ctl.Variant = ctl.VARIANTS[0], settings: Settings = Settings(),
                progress: Optional[Callable[[str], None]] = None, dtype=None,
-               program: Optional[Program] = None, slots: Optional[int] = None) -> Trials:
+               program: Optional[Program] = None, slots: Optional[int] = None,
+               checkpoint: Optional[Union[str, Path]] = None, pause_after: Optional[float] = None) -> Trials:
   """Runs one controller variant from every state ``qpos (B, nq)``, ``qvel (B, nv)`` to its end.
 
   At most ``slots`` trials run at once (default: all); see :func:`_run_queue`.
   Pass the ``program`` of :func:`make_program` to reuse its compilations across calls.
+  ``checkpoint``, ``pause_after``: pause and resume (module docstring; raises :class:`Paused`).
   """
-  return run_variants(model, robot, qpos, qvel, (variant,), settings, progress, dtype, program, slots)[0]
+  return run_variants(model, robot, qpos, qvel, (variant,), settings, progress, dtype, program, slots,
+                      checkpoint, pause_after)[0]
 
 
 def run_variants(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
                  variants: Sequence[ctl.Variant], settings: Settings = Settings(),
                  progress: Optional[Callable[[str], None]] = None, dtype=None,
-                 program: Optional[Program] = None, slots: Optional[int] = None) -> Tuple[Trials, ...]:
+                 program: Optional[Program] = None, slots: Optional[int] = None,
+                 checkpoint: Optional[Union[str, Path]] = None,
+                 pause_after: Optional[float] = None) -> Tuple[Trials, ...]:
   """Runs every variant from every state (the analysis of Sec. V-D): one :class:`Trials` per variant.
 
   All ``len(variants) x B`` trials share one queue of ``slots`` lanes, so the
   variants run side by side; each :class:`Trials` reports the whole run's wall time.
+  ``checkpoint``, ``pause_after``: pause and resume (module docstring; raises :class:`Paused`).
   """
   out, _, seconds = _run_queue(model, robot, qpos, qvel, tuple(variants), settings, progress, dtype, program, False,
-                               slots)
+                               slots, checkpoint, pause_after)
   return tuple(Trials(**{k: v[j] for k, v in out.items()}, seconds=seconds, variant=variants[j].name)
                for j in range(len(variants)))
 
@@ -428,15 +515,19 @@ class GroundTruth(NamedTuple):
 
 def best_of_variants(model: mujoco.MjModel, robot: ctl.Robot, qpos: np.ndarray, qvel: np.ndarray,
                      variants: Sequence[ctl.Variant] = ctl.VARIANTS, settings: Settings = Settings(),
-                     progress=None, dtype=None, slots: Optional[int] = None) -> GroundTruth:
+                     progress=None, dtype=None, slots: Optional[int] = None,
+                     checkpoint: Optional[Union[str, Path]] = None, pause_after: Optional[float] = None,
+                     program: Optional[Program] = None) -> GroundTruth:
   """Runs ``variants`` in turn, each on the trials that every earlier one failed (Sec. V-A).
 
   All variants share one batch of ``slots`` lanes (default: as many as states):
   a state that the first variant fails is queued for the second at once.
   Each variant's :class:`Trials` then reports the whole run's wall time.
+  ``checkpoint``, ``pause_after``: pause and resume (module docstring; raises :class:`Paused`).
+  ``program``: :func:`make_program`'s, to reuse its compilations across calls.
   """
-  out, ran, seconds = _run_queue(model, robot, qpos, qvel, tuple(variants), settings, progress, dtype, None, True,
-                                 slots)
+  out, ran, seconds = _run_queue(model, robot, qpos, qvel, tuple(variants), settings, progress, dtype, program, True,
+                                 slots, checkpoint, pause_after)
   B = qpos.shape[0]
   recovered = ran & (out["outcome"] == Outcome.RECOVERED)
   solved_by = np.where(recovered.any(0), np.argmax(recovered, 0), -1).astype(np.int32)
