@@ -135,6 +135,13 @@ def finished_earlier(args, setting: str) -> bool:
           and not checkpoint_path(args.out, setting, args.start).exists())
 
 
+def exit_if_paused(paused, out: Path) -> None:
+  """Ends a run whose setting ``paused`` (a name, or None: nothing paused) with :data:`PAUSED_EXIT`."""
+  if paused:
+    print(f"paused in {paused}: run the same command again (with {out} as it is) to resume", flush=True)
+    raise SystemExit(PAUSED_EXIT)
+
+
 def pause_budget(args, t_start: float):
   """Seconds left before ``--pause-after`` (None: never pause), counted from ``t_start`` (the script's start)."""
   return None if args.pause_after is None else max(0.0, args.pause_after - (time.perf_counter() - t_start))

@@ -120,7 +120,7 @@ def time_highs(W, a, b0, n: int) -> dict:
   return dict(t=t, status=status, per_lp_s=(time.perf_counter() - t0) / n)
 
 
-def time_qpax(W, a, b0, n: int):
+def time_qpax(W, a, b0, n: int, min_time: float):
   """qpax (a vmapped interior-point QP solver) on the first ``n`` LPs where installed, else None (not a dependency)."""
   if importlib.util.find_spec("qpax") is None:
     return None
@@ -139,9 +139,8 @@ def time_qpax(W, a, b0, n: int):
   t0 = time.perf_counter()
   x = np.asarray(jax.block_until_ready(f(A, b)))
   first = time.perf_counter() - t0
-  t0 = time.perf_counter()
-  jax.block_until_ready(f(A, b))
-  return dict(t=x[:, -1], per_lp_s=(time.perf_counter() - t0) / n, first_s=first)
+  warm = bench_core.time_warm(lambda: jax.block_until_ready(f(A, b)), min_time, 10 * min_time)
+  return dict(t=x[:, -1], per_lp_s=float(np.median(warm)) / n, first_s=first)
 
 
 def lp_section(n: int, n_highs: int, seed: int, min_time: float, dtypes) -> str:
@@ -167,7 +166,7 @@ def lp_section(n: int, n_highs: int, seed: int, min_time: float, dtypes) -> str:
     lines.append(f"| capjax tableau (vmapped) | {dtype} | {n:,} | {cj['per_lp_s'] * 1e6:,.2f} | {cj['first_s']:.2f} | "
                  f"{cj['pivots'].mean():.1f} / {cj['pivots'].max()} | {agree:.2%} |")
     log(f"LP: capjax {dtype} {cj['per_lp_s'] * 1e6:.2f} us/LP, agree {agree:.2%}")
-  r = time_qpax(W, a, b0, n_highs)
+  r = time_qpax(W, a, b0, n_highs, min_time)
   if r is None:
     lines.append("| qpax | - | - | not installed | - | - | - |")
   else:

@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import (PAUSED_EXIT, add_trial_arguments, checkpoint_path, finished_earlier, machine,  # noqa: E402
+from _common import (add_trial_arguments, checkpoint_path, exit_if_paused, finished_earlier, machine,  # noqa: E402
                      part_path, part_states, pause_budget, replace_section, saved_parts, trial_settings)
 
 
@@ -224,9 +224,7 @@ def main(argv=None):
     for s, text in zip(summaries, texts):
       replace_section(ROOT / "docs" / "results.md", *section_marks(s["setting"]), text)
   print("\n\n".join(texts))
-  if paused:
-    print(f"paused in {paused}: run the same command again (with {args.out} as it is) to resume", flush=True)
-    raise SystemExit(PAUSED_EXIT)
+  exit_if_paused(paused, args.out)
   return summaries
 
 

@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from _common import (PAUSED_EXIT, add_trial_arguments, checkpoint_path, finished_earlier, machine,  # noqa: E402
+from _common import (add_trial_arguments, checkpoint_path, exit_if_paused, finished_earlier, machine,  # noqa: E402
                      part_path, part_states, pause_budget, replace_section, saved_parts, trial_settings)
 
 START, END = "<!-- paper-experiment:start -->", "<!-- paper-experiment:end -->"
@@ -177,9 +177,7 @@ def main(argv=None):
   if args.docs and not paused:  # never a half-run section in the docs
     replace_section(ROOT / "docs" / "results.md", START, END, text)
   print(text)
-  if paused:
-    print(f"paused in {paused}: run the same command again (with {args.out} as it is) to resume", flush=True)
-    raise SystemExit(PAUSED_EXIT)
+  exit_if_paused(paused, args.out)
 
 
 if __name__ == "__main__":
