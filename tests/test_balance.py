@@ -83,6 +83,19 @@ def test_dynamics_terms_match_mujoco(flat):
                                atol=1e-5)
 
 
+@pytest.mark.parametrize("scene", ["flat", "tilted", "wall_hand", "two_hands"])
+def test_the_robot_mass_is_its_own_bodies_not_the_scene(scene):
+  # The walls and blocks of the scenes weigh up to 256 kg: counted in, they made
+  # the CoM task's velocity and acceleration wrong by up to 5.4x (trials that
+  # never settled).
+  from capjax.balance.experiment import robot_for
+  m = load_scene(scene)
+  robot = robot_for(m, scene)
+  own = np.asarray(m.body_rootid) == robot.root
+  assert robot.mass == pytest.approx(float(np.sum(m.body_mass[own])), rel=1e-12)
+  assert robot.mass == pytest.approx(float(np.sum(load_scene("flat").body_mass)), rel=1e-12)
+
+
 def test_integrate_qpos_matches_mujoco(flat):
   m, _, _, q0, _ = flat
   rng = np.random.default_rng(1)

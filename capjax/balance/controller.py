@@ -160,7 +160,7 @@ class Robot(NamedTuple):
     normals: ``(K, 3)`` world surface normals; mu: friction coefficient.
     tau_max: ``(nu,)`` torque limits [Nm]; q_min, q_max: ``(nu,)`` joint ranges [rad];
     dq_max: ``(nu,)`` joint velocity limits [rad/s].
-    mass: total mass [kg]; gravity: ``(3,)`` [m/s^2].
+    mass: the robot's total mass [kg] (its own bodies, not the scene's); gravity: ``(3,)`` [m/s^2].
     root: id of the free-floating base body.
   """
 
@@ -195,6 +195,9 @@ def make_robot(model: mujoco.MjModel, contact_body, contact_local, normals, mu: 
   hinge = model.actuator_trnid[:, 0]
   if not np.all(model.jnt_dofadr[hinge] == 6 + np.arange(model.nu)) or not np.allclose(model.actuator_gear[:, 0], 1):
     raise ValueError("actuators must drive the hinges in dof order with gear 1")
+  # The robot's mass is its own tree's: a scene's static bodies (a wall, the
+  # blocks under tilted feet) have masses too, but no part in the dynamics.
+  root = int(model.jnt_bodyid[free[0]])
   normals = np.asarray(normals, float)
   gen = np.asarray(cones.generators(make_contacts(jnp.asarray(np.asarray(contact_local, float)),
                                                   jnp.asarray(normals), mu)))
@@ -202,8 +205,8 @@ def make_robot(model: mujoco.MjModel, contact_body, contact_local, normals, mu: 
   return Robot(contact_body=np.asarray(contact_body, np.int32), contact_local=np.asarray(contact_local, float),
                generators=gen, normals=normals, mu=float(mu), tau_max=np.minimum(-lo, hi),
                q_min=model.jnt_range[hinge, 0].copy(), q_max=model.jnt_range[hinge, 1].copy(),
-               dq_max=joint_velocity_limits(model), mass=float(np.sum(model.body_mass[1:])),
-               gravity=model.opt.gravity.copy(), root=int(model.jnt_bodyid[free[0]]))
+               dq_max=joint_velocity_limits(model), mass=float(model.body_subtreemass[root]),
+               gravity=model.opt.gravity.copy(), root=root)
 
 
 class Terms(NamedTuple):
