@@ -103,6 +103,33 @@ def test_batch_solve_gathers_hard_lanes_and_matches_the_plain_solve():
   assert np.all(np.asarray(idle.iterations)[hard] == 25)
 
 
+def test_a_control_loops_plan_matches_the_plain_warm_started_solve():
+  # The controller's plan, (0, 1) then (500, 0.25): the warm start polished on
+  # every lane, the active-set updates and ADMM only on the lanes that need them
+  # (gathered). Each lane must get what one warm-started solve_qp gives it.
+  rng = np.random.default_rng(6)
+  probs = [_random_qp(rng, 30, 8, 30) for _ in range(40)]
+  P, q, A, l, u = [jnp.asarray(np.stack(p)) for p in zip(*probs)]
+  s = QPSettings(max_steps=500, polish_updates=2)
+  warm = jax.vmap(lambda *a: solve_qp(*a, settings=s))(P, q, A, l, u)
+  # Nearby problems: small steps keep the active set, large ones change it.
+  q2 = q + jnp.asarray(rng.normal(size=q.shape) * np.repeat([1e-4, 3e-2, 0.3, 3.0], 10)[:, None])
+  plain = jax.jit(jax.vmap(lambda P, q, A, l, u, w: solve_qp(P, q, A, l, u, settings=s, init=w)))(P, q2, A, l, u, warm)
+  batch = jax.jit(lambda *a: solve_qp_batch(*a, settings=s, init=warm, stages=((0, 1.0), (500, 0.25))))(
+      P, q2, A, l, u)
+  its, pol = np.asarray(plain.iterations), np.asarray(plain.polished)
+  # every path taken: polished at once, after the updates, after ADMM; 11 lanes for
+  # the updates, more than the 10 slots of one round
+  alone = np.asarray(jax.vmap(lambda P, q, A, l, u, w: solve_qp(P, q, A, l, u, init=w, settings=s._replace(
+      max_steps=0, polish_updates=0)))(P, q2, A, l, u, warm).polished)
+  at_once, by_updates = alone, pol & (its == 0) & ~alone
+  assert np.sum(at_once) > 0 and np.sum(by_updates) > 0 and np.sum(its > 0) >= 5, (alone, pol, its)
+  np.testing.assert_array_equal(np.asarray(batch.status), np.asarray(plain.status))
+  np.testing.assert_array_equal(np.asarray(batch.polished), pol)
+  np.testing.assert_array_equal(np.asarray(batch.iterations), its)
+  np.testing.assert_allclose(np.asarray(batch.x), np.asarray(plain.x), rtol=1e-7, atol=1e-9)
+
+
 def test_warm_start_from_the_solution_polishes_without_iterating():
   rng = np.random.default_rng(5)
   P, q, A, l, u = map(jnp.asarray, _random_qp(rng, 40, 10, 40))

@@ -282,6 +282,11 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   ``iterations``, and scatters them back; in rounds if more lanes remain than
   fit. The cost then follows the number of hard lanes, and every lane gets
   the full budget ``sum(iterations)`` (``settings.max_steps`` is ignored).
+  When the first stage has 0 iterations (a control loop's plan), it polishes
+  the warm start without ``settings.polish_updates``; the lanes it fails
+  get the updates in a gathered round of the second stage's size, and the
+  second stage starts their ADMM without polishing the warm start again.
+  The result is the one the ungathered plan gives.
 
   Args:
     P, q, A, l, u: ``(B, ...)`` as in :func:`solve_qp`.
@@ -297,14 +302,27 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   if stages[0][1] != 1.0:
     raise ValueError("the first stage must take every lane (fraction 1)")
   solve = lambda st, w: jax.vmap(lambda P, q, A, l, u, w: solve_qp(P, q, A, l, u, settings=st, init=w))
+  active = jnp.ones(B, bool) if active is None else active
   # The first stage polishes only the warm start: a lane its ADMM leaves
   # unpolished is polished at the start of the next stage, among few lanes.
   first = settings._replace(max_steps=int(stages[0][0]), polish=settings.polish and len(stages) == 1)
+  plan = []  # the gathered stages: (fraction, settings)
+  if len(stages) > 1 and stages[0][0] == 0 and init is not None:
+    # With no ADMM in the first stage, its lanes are polished on the warm
+    # start's active set alone, and only the few it fails (13% of mid-trial
+    # QPs) get the active-set updates, gathered: every lane paying for them
+    # under vmap cost 3 polishes a step instead of 1. The lanes those fail too
+    # go to ADMM without polishing that same warm start a third time.
+    first = first._replace(polish_updates=0)
+    if settings.polish_updates:
+      plan.append((stages[1][1], settings._replace(max_steps=0, polish=False)))
+    plan += [(f, settings._replace(max_steps=int(it), polish_warm=settings.polish_warm and k > 1))
+             for k, (it, f) in enumerate(stages[1:], 1)]
+  else:
+    plan += [(f, settings._replace(max_steps=int(it))) for it, f in stages[1:]]
   sol = solve(first, init)(P, q, A, l, u, init)  # init None: an empty pytree, vmapped as such
-  active = jnp.ones(B, bool) if active is None else active
-  for iterations, fraction in stages[1:]:
+  for fraction, st in plan:
     cap = max(1, min(B, math.ceil(fraction * B)))
-    st = settings._replace(max_steps=int(iterations))
 
     def round_(c, st=st, cap=cap):
       sol, todo, r = c

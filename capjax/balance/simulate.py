@@ -109,7 +109,8 @@ class Settings(NamedTuple):
     qp_stages: ``(iterations, fraction of the batch)`` of :func:`~capjax.balance.qp.solve_qp_batch`.
       By default every QP first gets only the polish of the last step's active
       set with 2 active-set updates (it solved 87% of the mid-trial QPs of 63
-      flat-ground trials), and the rest, gathered a quarter of the batch at a
+      flat-ground trials; the updates run only on the lanes the plain polish
+      fails, gathered), and the rest, gathered a quarter of the batch at a
       time, up to 500 ADMM iterations.
   """
 
