@@ -154,18 +154,34 @@ def trial_settings(args):
                       qp_stages=args.qp_stages or sim.Settings().qp_stages)
 
 
+def states_cache_path(out: Path, setting: str, start: int, n: int, seed: int) -> Path:
+  """Where a pausable run keeps the states it sampled (``<part>.states_<n>_<seed>.npz``), so a resumed call does
+  not sample them again (10,000 states take minutes); :func:`saved_parts` skips it."""
+  part = part_path(out, setting, start)
+  return part.with_name(f"{part.stem}.states_{n}_{seed}.npz")
+
+
 def part_states(setting: str, scene: str, args):
-  """States ``args.start .. args.start + args.n - 1`` of ``scene``: loaded from ``args.states`` or sampled."""
+  """States ``args.start .. args.start + args.n - 1`` of ``scene``: loaded from ``args.states`` or sampled.
+
+  With ``--pause-after``, sampled states are also saved in ``--out`` (:func:`states_cache_path`) and a later
+  call of the same command loads them.
+  """
   from capjax.balance import sampling
   path = args.states / f"initial_{scene}.npz" if args.states else None
+  cache = states_cache_path(args.out, setting, args.start, args.n, args.seed) if args.pause_after is not None else None
+  part = slice(args.start, args.start + args.n)
+  take = lambda st: type(st)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
+                                for k, v in st._asdict().items()})
   t0 = time.perf_counter()
   if path and path.exists():
-    states = sampling.load_initial_states(path)
+    states = take(sampling.load_initial_states(path))
+  elif cache and cache.exists():
+    states = sampling.load_initial_states(cache)
   else:
-    states = sampling.sample_initial_states(scene, args.start + args.n, seed=args.seed, workers=args.workers)
-  part = slice(args.start, args.start + args.n)
-  states = type(states)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
-                           for k, v in states._asdict().items()})
+    states = take(sampling.sample_initial_states(scene, args.start + args.n, seed=args.seed, workers=args.workers))
+    if cache:
+      sampling.save_initial_states(cache, states)
   if states.qpos.shape[0] < args.n:
     raise SystemExit(f"[{setting}] only {states.qpos.shape[0]} states from index {args.start} in {path}")
   print(f"[{setting}] states {args.start}..{args.start + args.n - 1} in {time.perf_counter() - t0:.1f} s", flush=True)
