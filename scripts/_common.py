@@ -156,7 +156,7 @@ def trial_settings(args):
 
 def states_cache_path(out: Path, setting: str, start: int, n: int, seed: int) -> Path:
   """Where a pausable run keeps the states it sampled (``<part>.states_<n>_<seed>.npz``), so a resumed call does
-  not sample them again (10,000 states take minutes); :func:`saved_parts` skips it."""
+  not sample them again; :func:`saved_parts` skips it."""
   part = part_path(out, setting, start)
   return part.with_name(f"{part.stem}.states_{n}_{seed}.npz")
 

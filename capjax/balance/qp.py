@@ -309,10 +309,10 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   plan = []  # the gathered stages: (fraction, settings)
   if len(stages) > 1 and stages[0][0] == 0 and init is not None:
     # With no ADMM in the first stage, its lanes are polished on the warm
-    # start's active set alone, and only the few it fails (13% of mid-trial
-    # QPs) get the active-set updates, gathered: every lane paying for them
-    # under vmap cost 3 polishes a step instead of 1. The lanes those fail too
-    # go to ADMM without polishing that same warm start a third time.
+    # start's active set alone, and only the lanes it fails get the
+    # active-set updates, gathered: every lane paying for them under vmap cost
+    # 3 polishes a step instead of 1. The lanes those fail too go to ADMM
+    # without polishing that same warm start again.
     first = first._replace(polish_updates=0)
     if settings.polish_updates:
       plan.append((stages[1][1], settings._replace(max_steps=0, polish=False)))
