@@ -122,8 +122,8 @@ def test_a_control_loops_plan_matches_the_plain_warm_started_solve():
   # lanes for the updates than the 10 slots of one round
   alone = np.asarray(jax.vmap(lambda P, q, A, l, u, w: solve_qp(P, q, A, l, u, init=w, settings=s._replace(
       max_steps=0, polish_updates=0)))(P, q2, A, l, u, warm).polished)
-  at_once, by_updates = alone, pol & (its == 0) & ~alone
-  assert np.sum(at_once) > 0 and np.sum(by_updates) > 0 and np.sum(its > 0) >= 5, (alone, pol, its)
+  by_updates = pol & (its == 0) & ~alone
+  assert np.sum(alone) > 0 and np.sum(by_updates) > 0 and np.sum(its > 0) >= 5, (alone, pol, its)
   assert np.sum(~alone) > 10, alone
   np.testing.assert_array_equal(np.asarray(batch.status), np.asarray(plain.status))
   np.testing.assert_array_equal(np.asarray(batch.polished), pol)

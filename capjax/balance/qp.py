@@ -286,7 +286,8 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   the warm start without ``settings.polish_updates``; the lanes it fails
   get the updates in a gathered round of the second stage's size, and the
   second stage starts their ADMM without polishing the warm start again.
-  The result is the one the ungathered plan gives.
+  Each lane still gets what one warm-started :func:`solve_qp` with the same
+  budget gives it.
 
   Args:
     P, q, A, l, u: ``(B, ...)`` as in :func:`solve_qp`.
@@ -306,20 +307,17 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   # The first stage polishes only the warm start: a lane its ADMM leaves
   # unpolished is polished at the start of the next stage, among few lanes.
   first = settings._replace(max_steps=int(stages[0][0]), polish=settings.polish and len(stages) == 1)
-  plan = []  # the gathered stages: (fraction, settings)
-  if len(stages) > 1 and stages[0][0] == 0 and init is not None:
-    # With no ADMM in the first stage, its lanes are polished on the warm
-    # start's active set alone, and only the lanes it fails get the
-    # active-set updates, gathered: every lane paying for them under vmap cost
-    # 3 polishes a step instead of 1. The lanes those fail too go to ADMM
-    # without polishing that same warm start again.
+  # With no ADMM in the first stage, its lanes are polished on the warm
+  # start's active set alone, and only the lanes it fails get the active-set
+  # updates, gathered: every lane paying for them under vmap cost 3 polishes a
+  # step instead of 1. The lanes those fail too go to ADMM without polishing
+  # that same warm start again.
+  gathered = len(stages) > 1 and stages[0][0] == 0 and init is not None
+  if gathered:
     first = first._replace(polish_updates=0)
-    if settings.polish_updates:
-      plan.append((stages[1][1], settings._replace(max_steps=0, polish=False)))
-    plan += [(f, settings._replace(max_steps=int(it), polish_warm=settings.polish_warm and k > 1))
-             for k, (it, f) in enumerate(stages[1:], 1)]
-  else:
-    plan += [(f, settings._replace(max_steps=int(it))) for it, f in stages[1:]]
+  plan = [(stages[1][1], settings._replace(max_steps=0, polish=False))] if gathered and settings.polish_updates else []
+  plan += [(f, settings._replace(max_steps=int(it), polish_warm=settings.polish_warm and not (gathered and k == 1)))
+           for k, (it, f) in enumerate(stages[1:], 1)]  # (fraction, settings) of each gathered stage
   sol = solve(first, init)(P, q, A, l, u, init)  # init None: an empty pytree, vmapped as such
   for fraction, st in plan:
     cap = max(1, min(B, math.ceil(fraction * B)))
