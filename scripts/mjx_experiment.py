@@ -265,7 +265,8 @@ def write_report(args, summaries: Dict[str, dict], throughput: Dict[str, dict], 
       f"- **Pushes**: {st['n_rollouts']} per scene from the scene's standing keyframe: a random generalized velocity "
       "in the null space of the contact points' Jacobian (the contacts do not move), scaled to a CoM speed uniform "
       f"in [{st['push_range'][0]:g}, {st['push_range'][1]:g}] m/s, then shrunk where a joint would exceed its velocity "
-      f"limit (seed {st['seed']}; `capjax.mjx.rollout.sample_pushes`).",
+      f"limit, a push shrunk below the smallest speed being redrawn in a new direction (seed {st['seed']}; "
+      "`capjax.mjx.rollout.sample_pushes`).",
       f"- **Simulation**: MJX, 2 ms steps, {st['duration']:g} s after the push, joint PD to the start posture plus "
       "bias compensation, clipped to the torque limits (`capjax.mjx.rollout.pd_controller`).",
       f"- **Labels**: one state every {st['record_every']} steps ({2 * st['record_every']} ms; "

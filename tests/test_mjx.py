@@ -218,6 +218,24 @@ def test_push_keeps_contacts_still():
   assert np.all(np.abs(v[:, vadr]) <= lim + 1e-9)
 
 
+def test_pushes_reach_the_smallest_com_speed():
+  """A push the joint limits shrink below ``min_com_speed`` is redrawn; the others are left as drawn."""
+  from capjax.mjx import rollout
+  m = cmjx.load_scene("two_hands")  # the tightest limits of the scenes: most pushes get shrunk
+  basis = rollout.push_basis(m)
+  _, vadr = rollout.actuated_joints(m)
+  lim = cmjx.joint_velocity_limits(m)
+  draw = lambda r: np.asarray(rollout.sample_pushes(jax.random.PRNGKey(0), basis, 200, 1.5, lim, vadr, 0.8,
+                                                     redraws=r))
+  once, v = draw(0), draw(31)
+  speed = lambda x: np.linalg.norm(x @ basis.com_jac.T, axis=-1)
+  assert np.sum(speed(once) < 0.8) > 100  # without redraws the limits win most of the time
+  assert np.all(speed(v) >= 0.8 - 1e-9) and np.all(speed(v) <= 1.5 + 1e-9)
+  assert np.all(np.abs(v[:, vadr]) <= lim + 1e-9)
+  kept = speed(once) >= 0.8
+  np.testing.assert_array_equal(v[kept], once[kept])
+
+
 def test_label_rollout_synthetic(rest):
   """Fall time and lead times on a hand-made two-environment trajectory."""
   from capjax.mjx import rollout

@@ -122,26 +122,41 @@ def contact_slide(basis: PushBasis, data) -> jax.Array:
 
 def sample_pushes(key: jax.Array, basis: PushBasis, n: int, max_com_speed: float = 1.0,
                   joint_velocity_limits: Optional[np.ndarray] = None,
-                  actuated_dofs: Optional[np.ndarray] = None, min_com_speed: float = 0.0) -> jax.Array:
+                  actuated_dofs: Optional[np.ndarray] = None, min_com_speed: float = 0.0,
+                  redraws: int = 31) -> jax.Array:
   """``(n, nv)`` random generalized velocities that keep the contact points still.
 
   Each is a Gaussian combination of the null-space basis, scaled to a CoM speed
   drawn uniformly in ``[min_com_speed, max_com_speed]`` [m/s], then shrunk (if
-  needed) so that no actuated joint exceeds its velocity limit [rad/s] (so a few
-  pushes end below ``min_com_speed``).
+  needed) so that no actuated joint exceeds its velocity limit [rad/s]. A push
+  that the shrinking takes below ``min_com_speed`` is redrawn in a new direction
+  (same drawn speed), up to ``redraws`` times; if none reaches ``min_com_speed``
+  the fastest is kept (so, rarely, a push ends below it). Pushes that need no
+  redraw do not depend on ``redraws``.
   """
   if not 0.0 <= min_com_speed <= max_com_speed:
     raise ValueError(f"need 0 <= min_com_speed <= max_com_speed, got {min_com_speed} and {max_com_speed}")
   k1, k2 = jax.random.split(key)
   null = jnp.asarray(basis.null)
-  v = jax.random.normal(k1, (n, null.shape[1]), null.dtype) @ null.T
+  com_jac = jnp.asarray(basis.com_jac)
   speed = jax.random.uniform(k2, (n, 1), null.dtype, min_com_speed, max_com_speed)
-  com_speed = jnp.linalg.norm(v @ jnp.asarray(basis.com_jac).T, axis=-1, keepdims=True)
-  v = v * speed / jnp.maximum(com_speed, 1e-12)
-  if joint_velocity_limits is not None and actuated_dofs is not None:
-    lim = jnp.asarray(joint_velocity_limits, v.dtype)
-    ratio = jnp.max(jnp.abs(v[:, actuated_dofs]) / lim, axis=-1, keepdims=True)
-    v = v / jnp.maximum(ratio, 1.0)
+
+  def draw(k):
+    v = jax.random.normal(k, (n, null.shape[1]), null.dtype) @ null.T
+    v = v * speed / jnp.maximum(jnp.linalg.norm(v @ com_jac.T, axis=-1, keepdims=True), 1e-12)
+    if joint_velocity_limits is not None and actuated_dofs is not None:
+      lim = jnp.asarray(joint_velocity_limits, v.dtype)
+      v = v / jnp.maximum(jnp.max(jnp.abs(v[:, actuated_dofs]) / lim, axis=-1, keepdims=True), 1.0)
+    return v
+
+  v = draw(k1)
+  if min_com_speed > 0 and redraws > 0 and joint_velocity_limits is not None and actuated_dofs is not None:
+    # Candidate 0 is the first draw, so the pushes it serves are unchanged.
+    cand = jnp.concatenate([v[None], jax.vmap(draw)(jax.random.split(jax.random.fold_in(k1, 1), redraws))])
+    got = jnp.linalg.norm(cand @ com_jac.T, axis=-1)  # (1 + redraws, n)
+    reach = got >= min_com_speed * (1 - 1e-9)
+    pick = jnp.where(jnp.any(reach, 0), jnp.argmax(reach, 0), jnp.argmax(got, 0))
+    v = jnp.take_along_axis(cand, pick[None, :, None], 0)[0]
   return v
 
 
