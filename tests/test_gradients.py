@@ -62,7 +62,11 @@ def _check_against_differences(f, x, d, candidates, h=1e-6):
   for name in ("margin", "final_com", "stop_time"):
     assert np.all(np.isfinite(np.asarray(tan[name]))), name
     c, fwd, bwd = diff(op[name], om[name], 2 * h), diff(op[name], out0[name], h), diff(out0[name], om[name], h)
-    kept &= np.all(np.abs(fwd - bwd) <= 1e-4 * (1 + np.abs(c)), axis=1)
+    # A kink of size |fwd - bwd| puts the central difference |fwd - bwd| / 2 off
+    # each one-sided derivative, so the kink filter must be tighter than twice
+    # the accuracy bar below (a 4e-5 kink in a tilt of coplanar cones once
+    # passed a 1e-4 filter and failed the 1e-5 bar).
+    kept &= np.all(np.abs(fwd - bwd) <= 1e-5 * (1 + np.abs(c)), axis=1)
   for name in ("margin", "final_com", "stop_time"):
     t = np.asarray(tan[name]).reshape(n, -1)[kept]
     c = diff(op[name], om[name], 2 * h)[kept]
