@@ -42,7 +42,9 @@ def pytest_runtest_logreport(report):
     return
   with open(_PROGRESS, "a") as f:
     if report.failed:
-      f.write(f"failed {report.nodeid}\n")
+      # pytest-xdist reports a test whose worker died with when="???" (and runs it
+      # again in the replacement worker): a crash, not a failure of the test.
+      f.write(f"{'crashed' if report.when == '???' else 'failed'} {report.nodeid}\n")
     if report.when == "teardown":
       f.write(f"done {report.nodeid}\n")
 
