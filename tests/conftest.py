@@ -25,9 +25,9 @@ def testdata():
   return dict(np.load(TESTDATA))
 
 
-# CI's crash fallback (.ci/run) reruns only the test files a crashed run did
-# not finish: with CAPJAX_TEST_PROGRESS set, every collected test and every
-# finished one is appended to that file as it happens.
+# CI's crash fallback (.ci/run) reruns only the tests a crashed worker (or a
+# crashed run) did not finish: with CAPJAX_TEST_PROGRESS set, every collected,
+# crashed and finished test is appended to that file as it happens.
 _PROGRESS = os.environ.get("CAPJAX_TEST_PROGRESS")
 
 
