@@ -140,17 +140,18 @@ def sample_pushes(key: jax.Array, basis: PushBasis, n: int, max_com_speed: float
   null = jnp.asarray(basis.null)
   com_jac = jnp.asarray(basis.com_jac)
   speed = jax.random.uniform(k2, (n, 1), null.dtype, min_com_speed, max_com_speed)
+  limited = joint_velocity_limits is not None and actuated_dofs is not None
+  lim = jnp.asarray(joint_velocity_limits, null.dtype) if limited else None
 
   def draw(k):
     v = jax.random.normal(k, (n, null.shape[1]), null.dtype) @ null.T
     v = v * speed / jnp.maximum(jnp.linalg.norm(v @ com_jac.T, axis=-1, keepdims=True), 1e-12)
-    if joint_velocity_limits is not None and actuated_dofs is not None:
-      lim = jnp.asarray(joint_velocity_limits, v.dtype)
+    if limited:
       v = v / jnp.maximum(jnp.max(jnp.abs(v[:, actuated_dofs]) / lim, axis=-1, keepdims=True), 1.0)
     return v
 
   v = draw(k1)
-  if min_com_speed > 0 and redraws > 0 and joint_velocity_limits is not None and actuated_dofs is not None:
+  if limited and min_com_speed > 0 and redraws > 0:
     # Candidate 0 is the first draw, so the pushes it serves are unchanged.
     cand = jnp.concatenate([v[None], jax.vmap(draw)(jax.random.split(jax.random.fold_in(k1, 1), redraws))])
     got = jnp.linalg.norm(cand @ com_jac.T, axis=-1)  # (1 + redraws, n)
