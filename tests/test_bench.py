@@ -59,3 +59,24 @@ def test_plot_draws_one_line_per_setting_and_dtype(tmp_path):
   path = tmp_path / "fig" / "t.png"
   assert bench.plot(rows, path)
   assert path.stat().st_size > 10_000
+
+
+def test_profile_latency_counts_the_thunks_a_loop_executes():
+  # scripts/profile_latency.py reads the compiled program (loop bodies) and the runtime's trace (thunks
+  # executed): 8 more trips of a loop execute 8 more times its body's calls.
+  import jax
+  import jax.numpy as jnp
+  from conftest import load_script
+  prof = load_script("profile_latency")
+
+  def body(i, t):
+    for j in range(4):
+      t = t - 1e-3 * jnp.outer(t[:, jnp.argmin(t[j] + i)], t[j])
+    return t
+
+  x = jnp.ones((4, 9))
+  loops = {trips: jax.jit(lambda t, trips=trips: jax.lax.fori_loop(0, trips, body, t)) for trips in (2, 10)}
+  (_, per_body), = prof.loop_bodies(loops[10].lower(x).compile().as_text())[0]
+  assert per_body >= 4
+  extra = prof.thunks_per_call(loops[10], x, calls=5) - prof.thunks_per_call(loops[2], x, calls=5)
+  assert 8 * (per_body - 2) <= extra <= 8 * (per_body + 2), (extra, per_body)
