@@ -807,49 +807,65 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
     raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
   if config.compact not in (None, 0) and not (isinstance(config.compact, int) and config.compact >= 2):
     raise ValueError(f"Config.compact must be None (auto), 0 (off) or a factor >= 2, got {config.compact!r}")
-  com = jnp.asarray(com)
+  # Only metadata here (dtypes, shapes): every cast happens inside the jitted
+  # program, since each eager jnp op is a dispatch of its own (these checks and
+  # casts cost 450 us per call eagerly, more than the engine at batch 1).
   for name, x in (("com", com), ("com_vel", com_vel), ("contacts.points", contacts.points),
                   ("contacts.normals", contacts.normals), ("contacts.mu", contacts.mu)):
-    kind = jnp.asarray(x).dtype
+    kind = _dtype(x)
     if jnp.issubdtype(kind, jnp.complexfloating) or kind == jnp.bool_:
       raise TypeError(f"{name} must be real numbers, got dtype {kind}")
-  if not jnp.issubdtype(com.dtype, jnp.floating):
-    com = com.astype(jnp.result_type(float))
-  dt = com.dtype
+  dt = _dtype(com)
+  if not jnp.issubdtype(dt, jnp.floating):
+    dt = jnp.dtype(jnp.result_type(float))
   _check_values(contacts, mass)
-  com_vel = jnp.asarray(com_vel, dt)
-  gravity = jnp.asarray(gravity, dt)
   for name, x in (("com", com), ("com_vel", com_vel), ("gravity", gravity)):
-    if x.ndim < 1 or x.shape[-1] != 3:
-      raise ValueError(f"{name} must have shape (..., 3), got {x.shape}")
+    if np.ndim(x) < 1 or np.shape(x)[-1] != 3:
+      raise ValueError(f"{name} must have shape (..., 3), got {np.shape(x)}")
   for name in ("points", "normals"):
     x = getattr(contacts, name)
-    if x.ndim < 2 or x.shape[-1] != 3:
-      raise ValueError(f"contacts.{name} must have shape (..., K, 3), got {x.shape}")
-  k = contacts.points.shape[-2]
+    if np.ndim(x) < 2 or np.shape(x)[-1] != 3:
+      raise ValueError(f"contacts.{name} must have shape (..., K, 3), got {np.shape(x)}")
+  points, normals, mu, mask = (np.shape(getattr(contacts, f)) for f in ("points", "normals", "mu", "mask"))
+  k = points[-2]
   if k == 0:
     raise ValueError("contacts must hold at least one point slot (K >= 1); mask unused slots instead")
-  if contacts.normals.shape[-2] != k or contacts.mu.shape[-1:] != (k,) or contacts.mask.shape[-1:] != (k,):
-    raise ValueError(f"contacts fields disagree on K: points {contacts.points.shape}, normals "
-                     f"{contacts.normals.shape}, mu {contacts.mu.shape}, mask {contacts.mask.shape}")
-  shapes = [com.shape[:-1], com_vel.shape[:-1], contacts.points.shape[:-2], contacts.normals.shape[:-2],
-            contacts.mu.shape[:-1], contacts.mask.shape[:-1], gravity.shape[:-1]]
+  if normals[-2] != k or mu[-1:] != (k,) or mask[-1:] != (k,):
+    raise ValueError(f"contacts fields disagree on K: points {points}, normals {normals}, mu {mu}, mask {mask}")
+  shapes = [np.shape(com)[:-1], np.shape(com_vel)[:-1], points[:-2], normals[:-2], mu[:-1], mask[:-1],
+            np.shape(gravity)[:-1]]
   if mass is not None:
-    shapes.append(jnp.shape(mass))
+    shapes.append(np.shape(mass))
   try:
     batch = jnp.broadcast_shapes(*shapes)
   except ValueError as e:
     raise ValueError(f"batch shapes of com, com_vel, contacts, gravity and mass do not broadcast: {shapes}") from e
-  contacts = Contacts(points=contacts.points.astype(dt), normals=contacts.normals.astype(dt),
-                      mu=jnp.asarray(contacts.mu, dt), mask=jnp.asarray(contacts.mask, bool),
-                      tangents=None if contacts.tangents is None else jnp.asarray(contacts.tangents, dt))
-  mass = jnp.ones((), dt) if mass is None else jnp.asarray(mass, dt)
-  return _capturability_batched(com, com_vel, contacts, gravity, mass, batch=tuple(batch), config=config)
+  contacts = Contacts(points=_array(contacts.points), normals=_array(contacts.normals), mu=_array(contacts.mu),
+                      mask=_array(contacts.mask), tangents=None if contacts.tangents is None else _array(contacts.tangents))
+  mass = None if mass is None else _array(mass)
+  return _capturability_batched(_array(com), _array(com_vel), contacts, _array(gravity), mass, batch=tuple(batch),
+                                config=config, dtype=dt)
 
 
-@functools.partial(jax.jit, static_argnames=("batch", "config"))
-def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batch, config):
-  """Broadcasts to ``batch``, flattens, judges, and restores the leading dims (one jit)."""
+def _dtype(x) -> np.dtype:
+  # The dtype jnp.asarray(x) would have, without converting x.
+  return jax.dtypes.canonicalize_dtype(x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype)
+
+
+def _array(x):
+  # Arrays pass to jit as they are; lists and scalars become NumPy arrays (no device op).
+  return x if isinstance(x, (jax.Array, np.ndarray)) else np.asarray(x)
+
+
+@functools.partial(jax.jit, static_argnames=("batch", "config", "dtype"))
+def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batch, config, dtype):
+  """Casts to ``dtype``, broadcasts to ``batch``, flattens, judges, and restores the leading dims (one jit)."""
+  cast = lambda x: jnp.asarray(x).astype(dtype)
+  com, com_vel, gravity = cast(com), cast(com_vel), cast(gravity)
+  contacts = Contacts(points=cast(contacts.points), normals=cast(contacts.normals), mu=cast(contacts.mu),
+                      mask=jnp.asarray(contacts.mask).astype(bool),
+                      tangents=None if contacts.tangents is None else cast(contacts.tangents))
+  mass = jnp.ones((), dtype) if mass is None else cast(mass)
   flat = math.prod(batch)
   k = contacts.points.shape[-2]
   bc = lambda x, tail: jnp.broadcast_to(x, batch + tail).reshape((flat,) + tail)

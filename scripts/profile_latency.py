@@ -11,7 +11,8 @@ This script measures each term:
 
 1. *dispatch*: a jitted function with the engine's inputs and outputs and no work;
 2. *latency per state*: ``jax.jit(capjax.capturability)`` on one state at a
-   time, for ``--states`` states, with the iterations each took (``n_pivots +
+   time, for ``--states`` states (and ``capjax.capturability`` itself, whose
+   input checks run in Python before the jitted program), with the iterations each took (``n_pivots +
    n_pieces``: one stage iteration does one pivot or one event);
 3. *the program*: its ``while`` loops and the fusions in each body (compiled HLO);
 4. *calls executed*: the XLA runtime's own trace (``jax.profiler``) of a few
@@ -160,10 +161,12 @@ def main(argv=None):
   jax.block_until_ready(nothing(states[0]))
   dispatch = _median_us(nothing, states[0], reps=20 * args.reps)
 
-  lat, iters, pivots = [], [], []
+  direct = lambda s: capjax.capturability(s.com, s.com_vel, s.contacts, s.mass)  # no jit of the caller's
+  lat, lat_direct, iters, pivots = [], [], [], []
   for s in states:
     r = engine(s)
     lat.append(_median_us(engine, s, reps=args.reps))
+    lat_direct.append(_median_us(direct, s, reps=args.reps))
     pivots.append(int(r.n_pivots[0]))
     iters.append(int(r.n_pivots[0]) + int(r.n_pieces[0]))
   lat, iters = np.array(lat), np.array(iters)
@@ -180,6 +183,8 @@ def main(argv=None):
   print("| quantity | value |\n| --- | ---: |")
   print(f"| first call (compilation + run) [s] | {compile_s:.1f} |")
   print(f"| latency per state, median / min / max [us] | {np.median(lat):.0f} / {lat.min():.0f} / {lat.max():.0f} |")
+  print(f"| capjax.capturability called without the caller's jit (checks at the boundary), median [us] | "
+        f"{np.median(lat_direct):.0f} |")
   print(f"| dispatch of a jitted no-op with the same inputs and outputs [us] | {dispatch:.1f} |")
   print(f"| iterations per state (n_pivots + n_pieces), mean / max | {iters.mean():.1f} / {iters.max()} |")
   print(f"| pivots per state, mean | {np.mean(pivots):.1f} |")

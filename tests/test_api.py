@@ -153,3 +153,24 @@ def test_empty_batch_and_no_contact_slots():
   assert capjax.capturability(jnp.zeros((2, 0, 3)), jnp.zeros((2, 0, 3)), feet).margin.shape == (2, 0)
   with pytest.raises(ValueError, match="at least one point"):
     capjax.capturability(jnp.zeros(3), jnp.zeros(3), capjax.make_contacts(jnp.zeros((0, 3)), jnp.zeros((0, 3)), 0.5))
+
+
+def test_inputs_of_any_array_kind_give_one_result(testdata):
+  # The boundary only reads dtypes and shapes; every cast happens in the jitted program. NumPy arrays, jax
+  # arrays and nested lists of the same numbers give the same result, and the result's dtype follows com
+  # (integers become the default float).
+  d, ct = _data(testdata, n=8)
+  ref = capjax.capturability(jnp.asarray(d["com"]), jnp.asarray(d["com_vel"]), ct, jnp.asarray(d["mass"]))
+  as_np = jax.tree_util.tree_map(np.asarray, ct)
+  as_list = jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), ct)
+  for com, vel, c, m in ((d["com"], d["com_vel"], as_np, d["mass"]),
+                         (d["com"].tolist(), d["com_vel"].tolist(), as_list, d["mass"].tolist())):
+    r = capjax.capturability(com, vel, c, m, gravity=[0.0, 0.0, -9.81])
+    assert r.margin.dtype == jnp.float64
+    np.testing.assert_array_equal(r.status, ref.status)
+    np.testing.assert_array_equal(r.margin, ref.margin)
+  r32 = capjax.capturability(d["com"].astype(np.float32), d["com_vel"], ct)
+  assert r32.margin.dtype == jnp.float32 and r32.final_com.dtype == jnp.float32
+  integer = capjax.capturability(np.zeros((2, 3), np.int32), np.zeros((2, 3), np.int32),
+                                 jax.tree_util.tree_map(lambda x: x[:2], ct))
+  assert integer.margin.dtype == jnp.float64 and np.all(np.isfinite(integer.margin))
