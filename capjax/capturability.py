@@ -840,11 +840,12 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
     batch = jnp.broadcast_shapes(*shapes)
   except ValueError as e:
     raise ValueError(f"batch shapes of com, com_vel, contacts, gravity and mass do not broadcast: {shapes}") from e
-  contacts = Contacts(points=_array(contacts.points), normals=_array(contacts.normals), mu=_array(contacts.mu),
-                      mask=_array(contacts.mask), tangents=None if contacts.tangents is None else _array(contacts.tangents))
-  mass = None if mass is None else _array(mass)
-  return _capturability_batched(_array(com), _array(com_vel), contacts, _array(gravity), mass, batch=tuple(batch),
-                                config=config, dtype=dt)
+  contacts = Contacts(points=_array(contacts.points, dt), normals=_array(contacts.normals, dt),
+                      mu=_array(contacts.mu, dt), mask=_array(contacts.mask, bool),
+                      tangents=None if contacts.tangents is None else _array(contacts.tangents, dt))
+  mass = np.ones((), dt) if mass is None else _array(mass, dt)
+  return _capturability_batched(_array(com, dt), _array(com_vel, dt), contacts, _array(gravity, dt), mass,
+                                batch=tuple(batch), config=config, dtype=dt)
 
 
 def _dtype(x) -> np.dtype:
@@ -852,9 +853,10 @@ def _dtype(x) -> np.dtype:
   return jax.dtypes.canonicalize_dtype(x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype)
 
 
-def _array(x):
-  # Arrays pass to jit as they are; lists and scalars become NumPy arrays (no device op).
-  return x if isinstance(x, (jax.Array, np.ndarray)) else np.asarray(x)
+def _array(x, dtype):
+  # jax arrays (and tracers) pass as they are, cast in the program; anything else becomes a NumPy array of
+  # the program's dtype on the host, so the jit signature is the same whichever kind the caller passes.
+  return x if isinstance(x, jax.Array) else np.asarray(x, dtype)
 
 
 @functools.partial(jax.jit, static_argnames=("batch", "config", "dtype"))
@@ -865,7 +867,7 @@ def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batc
   contacts = Contacts(points=cast(contacts.points), normals=cast(contacts.normals), mu=cast(contacts.mu),
                       mask=jnp.asarray(contacts.mask).astype(bool),
                       tangents=None if contacts.tangents is None else cast(contacts.tangents))
-  mass = jnp.ones((), dtype) if mass is None else cast(mass)
+  mass = cast(mass)
   flat = math.prod(batch)
   k = contacts.points.shape[-2]
   bc = lambda x, tail: jnp.broadcast_to(x, batch + tail).reshape((flat,) + tail)
