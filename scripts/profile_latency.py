@@ -106,7 +106,8 @@ def thunks_per_call(fn, x, calls: int = 20) -> float:
     with jax.profiler.trace(d, create_perfetto_trace=True):
       for _ in range(calls):
         jax.block_until_ready(fn(x))
-    events = json.load(gzip.open(glob.glob(f"{d}/**/perfetto_trace.json.gz", recursive=True)[0]))
+    with gzip.open(glob.glob(f"{d}/**/perfetto_trace.json.gz", recursive=True)[0]) as fh:
+      events = json.load(fh)
   events = events["traceEvents"] if isinstance(events, dict) else events
   keep = lambda n: not (n.startswith(("$", "end:", "while")) or "::" in n or n[:1].isupper())
   return sum(1 for e in events if e.get("ph") == "X" and keep(e["name"])) / calls
