@@ -807,9 +807,10 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
     raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
   if config.compact not in (None, 0) and not (isinstance(config.compact, int) and config.compact >= 2):
     raise ValueError(f"Config.compact must be None (auto), 0 (off) or a factor >= 2, got {config.compact!r}")
-  # Only metadata here (dtypes, shapes): every cast happens inside the jitted
-  # program, since each eager jnp op is a dispatch of its own (these checks and
-  # casts cost 450 us per call eagerly, more than the engine at batch 1).
+  # Only metadata here (dtypes, shapes) and no eager jnp op, each of which is a
+  # dispatch of its own (these checks and casts cost 450 us per call eagerly,
+  # more than the engine at batch 1): jax arrays are cast inside the jitted
+  # program, other inputs on the host (_array).
   for name, x in (("com", com), ("com_vel", com_vel), ("contacts.points", contacts.points),
                   ("contacts.normals", contacts.normals), ("contacts.mu", contacts.mu)):
     kind = _dtype(x)
@@ -862,10 +863,10 @@ def _array(x, dtype):
 @functools.partial(jax.jit, static_argnames=("batch", "config", "dtype"))
 def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batch, config, dtype):
   """Casts to ``dtype``, broadcasts to ``batch``, flattens, judges, and restores the leading dims (one jit)."""
-  cast = lambda x: jnp.asarray(x).astype(dtype)
+  cast = lambda x: x.astype(dtype)
   com, com_vel, gravity = cast(com), cast(com_vel), cast(gravity)
   contacts = Contacts(points=cast(contacts.points), normals=cast(contacts.normals), mu=cast(contacts.mu),
-                      mask=jnp.asarray(contacts.mask).astype(bool),
+                      mask=contacts.mask.astype(bool),
                       tangents=None if contacts.tangents is None else cast(contacts.tangents))
   mass = cast(mass)
   flat = math.prod(batch)

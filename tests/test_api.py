@@ -156,7 +156,7 @@ def test_empty_batch_and_no_contact_slots():
 
 
 def test_inputs_of_any_array_kind_give_one_result(testdata):
-  # The boundary only reads dtypes and shapes; every cast happens in the jitted program. NumPy arrays, jax
+  # The boundary only reads dtypes and shapes and runs no eager jnp op. NumPy arrays, jax
   # arrays and nested lists of the same numbers give the same result, and the result's dtype follows com
   # (integers become the default float).
   d, ct = _data(testdata, n=8)
