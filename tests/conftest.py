@@ -37,6 +37,37 @@ def pytest_collection_finish(session):
       f.writelines(f"collected {item.nodeid}\n" for item in session.items)
 
 
+#: Memory mappings of this process past which a finished test clears JAX's caches (see below).
+MAX_MAPS = int(os.environ.get("CAPJAX_TEST_MAX_MAPS", "30000"))
+
+
+def _n_maps() -> int:
+  try:
+    with open("/proc/self/maps") as f:
+      return sum(1 for _ in f)
+  except OSError:  # not Linux
+    return 0
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_programs():
+  """Frees the compiled programs of a process before they exhaust its memory mappings.
+
+  Each compiled capjax program holds about 2,600 memory mappings on XLA:CPU
+  (jax 0.10.2; one per JIT-compiled kernel section), and Linux caps a process
+  at ``vm.max_map_count`` (65,530 by default): a worker that had compiled
+  some 25 programs died of SIGSEGV inside the next ``backend_compile`` (the
+  crashes .ci/run retries). ``jax.clear_caches()`` drops them (measured: 8,350
+  mappings after 3 compilations, 538 after clearing), at the price of
+  compiling again what a later test would have reused.
+  """
+  yield
+  if _n_maps() > MAX_MAPS:
+    import gc
+    jax.clear_caches()
+    gc.collect()
+
+
 def pytest_runtest_logreport(report):
   if not _PROGRESS:
     return
