@@ -14,12 +14,18 @@ def _script():
   return load_script("paper_experiment")
 
 
-def test_experiment_runs_every_setting(tmp_path):
+#: The settings with hand contacts (scenes wall_hand, two_hands): 2_coplanar runs end to end in
+#: test_a_paused_run_resumes_on_the_same_command, every scene's robot and keyframe in test_balance.py
+#: and test_mjx.py (all four settings here took 612 s in the suite's 2 workers on the 2-core EPYC).
+MULTI_CONTACT = ["3_contacts", "4_contacts"]
+
+
+def test_experiment_runs_the_multi_contact_settings(tmp_path):
   out = tmp_path / "paper"
-  _script().main(["--n", "3", "--max-time", "0.1", "--chunk", "50", "--variants", "2", "--qp-stages", "25:1,25:0.5",
-                  "--workers", "1", "--out", str(out)])
+  _script().main(["--settings", *MULTI_CONTACT, "--n", "3", "--max-time", "0.1", "--chunk", "50", "--variants", "2",
+                  "--qp-stages", "25:1,25:0.5", "--workers", "1", "--out", str(out)])
   summaries = json.loads((out / "summary.json").read_text())
-  assert [s["setting"] for s in summaries] == list(ex.SETTINGS)
+  assert [s["setting"] for s in summaries] == MULTI_CONTACT
   for s in summaries:
     assert s["states"] == 3 and sum(s["outcomes"].values()) == 3
     # Every trial ends: recovered, or a fall of some kind (a timeout at 0.1 s is one).
