@@ -547,29 +547,41 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
 
 
 def _on_few(mask, fn, inputs, out_shape, size=None):
-  """``fn(inputs, alive)`` for the states where ``mask`` holds, run on a compact sub-batch.
+  """``fn(inputs, alive)`` for the states where ``mask`` holds, run on compact sub-batches.
 
   Rare stages (C3.3 restarts) would otherwise run a whole loop over every lane
-  of a chunk for the sake of one or two. The states in ``mask`` are gathered
-  into a batch of ``size`` (all states when there are more), ``fn`` runs on it,
-  and its per-state outputs are scattered back; states outside ``mask`` get
-  zeros. ``out_shape`` is ``fn``'s output structure (``jax.eval_shape``).
+  of a chunk for the sake of one or two. The states in ``mask`` are gathered,
+  in order, into groups of ``size``; ``fn`` runs on each group that holds any
+  (a ``scan`` over the groups, each step a ``lax.cond``), and its per-state
+  outputs are scattered back; states outside ``mask`` get zeros.
+  ``out_shape`` is ``fn``'s output structure (``jax.eval_shape``).
+
+  One ``fn`` serves every count of such states, so its loops are compiled
+  once (a second branch for the whole batch would double this stage's share
+  of the compile time); a chunk where many states need the stage runs their
+  groups one after the other.
   """
   B = mask.shape[0]
   size = size or max(8, B // 16)
-  zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), out_shape)
   if size >= B:
     return fn(inputs, mask)
-
-  def few(_):
-    idx = jnp.nonzero(mask, size=size, fill_value=B)[0]
-    sub = jax.tree_util.tree_map(lambda x: x[jnp.minimum(idx, B - 1)], inputs)
-    out = fn(sub, idx < B)
-    return jax.tree_util.tree_map(lambda z, o: z.at[idx].set(o, mode="drop"), zeros, out)
-
+  n_groups = -(-B // size)
+  zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), out_shape)
+  # The states of mask first (in order), then B: padding, dropped by the scatter.
+  order = jnp.nonzero(mask, size=n_groups * size, fill_value=B)[0]
   count = jnp.sum(mask)
-  branch = jnp.where(count == 0, 0, jnp.where(count <= size, 1, 2))
-  return jax.lax.switch(branch, [lambda _: zeros, few, lambda _: fn(inputs, mask)], None)
+
+  def group(out, g):
+    def run(out):
+      idx = jax.lax.dynamic_slice(order, (g * size,), (size,))
+      sub = jax.tree_util.tree_map(lambda x: x[jnp.minimum(idx, B - 1)], inputs)
+      res = fn(sub, idx < B)
+      return jax.tree_util.tree_map(lambda z, o: z.at[idx].set(o, mode="drop"), out, res)
+
+    return jax.lax.cond(g * size < count, run, lambda out: out, out), None
+
+  out, _ = jax.lax.scan(group, zeros, jnp.arange(n_groups))
+  return out
 
 
 _REV_NONE, _REV_CAPTURABLE, _REV_FALLS, _REV_UNRESOLVED, _REV_TIMEOUT = range(5)
@@ -613,8 +625,12 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
                   n_pieces=i0)
   init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
   sg = jax.lax.stop_gradient
-  for _ in range(n_rev):
-    c_r, v_r, lo_r, hi_r, live = origin, direction, lo, hi, alive
+
+  def restart(carry, _):
+    # A scan, not a Python loop: the restart's walk and replay are compiled
+    # once, whatever max_reversals is (each unrolled copy added about 10 s of
+    # XLA:CPU compilation).
+    out, c_r, v_r, lo_r, hi_r, live = carry
     data = walk_lp_data(contacts, c_r, v_r, g_hat, flywheel)
 
     def walk(_):
@@ -650,10 +666,12 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
         n_pivots=out.n_pivots + jnp.where(live, wr.n_pivots, 0),
         n_pieces=out.n_pieces + jnp.where(live, wr.n_pieces, 0))
     # Overshoot: stopped beyond the far side; reverse again from there.
-    origin = jnp.where(over[:, None], end, origin)
-    direction = jnp.where(over[:, None], -v_r, direction)
-    lo, hi = jnp.where(over, az - hi_r, lo), jnp.where(over, az - lo_r, hi)
-    alive = over
+    return (out, jnp.where(over[:, None], end, c_r), jnp.where(over[:, None], -v_r, v_r),
+            jnp.where(over, az - hi_r, lo_r), jnp.where(over, az - lo_r, hi_r), over), None
+
+  if n_rev == 0:
+    return out
+  (out, *_), _ = jax.lax.scan(restart, (out, origin, direction, lo, hi, alive), None, length=n_rev)
   return out
 
 
