@@ -54,12 +54,13 @@ def _release_compiled_programs():
   """Frees the compiled programs of a process before they exhaust its memory mappings.
 
   Each compiled capjax program holds about 2,600 memory mappings on XLA:CPU
-  (jax 0.10.2; one per JIT-compiled kernel section), and Linux caps a process
-  at ``vm.max_map_count`` (65,530 by default): a worker that had compiled
-  some 25 programs died of SIGSEGV inside the next ``backend_compile`` (the
-  crashes .ci/run retries). ``jax.clear_caches()`` drops them (measured: 8,350
-  mappings after 3 compilations, 538 after clearing), at the price of
-  compiling again what a later test would have reused.
+  (jax 0.10.2, counted in /proc/self/maps), and Linux caps a process at
+  ``vm.max_map_count`` (65,530 by default). A suite worker was seen at 62,330,
+  and the tests whose workers died of SIGSEGV inside ``backend_compile`` (the
+  crashes .ci/run retries) were the same three in two full runs, each passing
+  alone. ``jax.clear_caches()`` frees them (8,350 mappings after 3
+  compilations, 538 after clearing), at the price of compiling again what a
+  later test would have reused.
   """
   yield
   if _n_maps() > MAX_MAPS:
