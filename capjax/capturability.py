@@ -628,8 +628,8 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
 
   def restart(carry, _):
     # A scan, not a Python loop: the restart's walk and replay are compiled
-    # once, whatever max_reversals is (each unrolled copy added about 10 s of
-    # XLA:CPU compilation).
+    # once, whatever max_reversals is (each unrolled copy added 9-17 s of
+    # XLA:CPU compilation on the 2-core EPYC, docs/benchmarks.md item 6).
     out, c_r, v_r, lo_r, hi_r, live = carry
     data = walk_lp_data(contacts, c_r, v_r, g_hat, flywheel)
 

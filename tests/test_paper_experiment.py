@@ -16,7 +16,7 @@ def _script():
 
 #: The settings with hand contacts (scenes wall_hand, two_hands): 2_coplanar runs end to end in
 #: test_a_paused_run_resumes_on_the_same_command, every scene's robot and keyframe in test_balance.py
-#: and test_mjx.py (all four settings here took 612 s in the suite's 2 workers on the 2-core EPYC).
+#: and test_mjx.py. These two alone took 549 s on the 2-core EPYC (session 12), the suite's heaviest test.
 MULTI_CONTACT = ["3_contacts", "4_contacts"]
 
 
