@@ -31,6 +31,60 @@ def testdata():
 _PROGRESS = os.environ.get("CAPJAX_TEST_PROGRESS")
 
 
+# The costliest test files first (measured on the 2-core CI machine, where
+# compilation dominates): CI runs them with ``-n 2 --dist loadfile``, one file
+# per worker at a time, so a heavy file drawn last would leave the other worker
+# idle for its length. The rest keep pytest's order. pytest-xdist would by
+# default hand out the files with the most tests first (the 201 cheap ones of
+# test_simplex.py, and test_gradients.py's 11 among the last): pytest_configure
+# turns that off.
+HEAVY_FIRST = ("test_gradients.py", "test_balance.py", "test_capturability.py", "test_api.py",
+               "test_paper_experiment.py", "test_notebooks.py", "test_cli.py", "test_stress.py",
+               "test_paper_analysis.py", "test_mjx.py", "test_degenerate.py", "test_rl.py")
+
+
+def pytest_configure(config):
+  if hasattr(config.option, "loadscopereorder"):  # pytest-xdist >= 3.6
+    config.option.loadscopereorder = False
+
+
+#: Tests left out of CI's run (README: ``-m "not extended"``; ``pytest -m extended`` runs them):
+#: the costliest whose ground another test of the CI run covers (seconds of XLA compilation each,
+#: measured on the 2-core CI machine with CAPJAX_TEST_COMPILE_LOG, in brackets what stays).
+#: The whole suite ran past CI's 90 minutes; these are about 20 minutes of one worker.
+EXTENDED = {
+    # 80-100 s each (the 2-contact settings stay, s2c and s2 sharing their compilations)
+    "test_gradients.py::test_directional_derivatives_match_central_differences[s3]",
+    "test_gradients.py::test_directional_derivatives_match_central_differences[s4]",
+    "test_gradients.py::test_c32_derivatives_match_central_differences[s3]",
+    "test_gradients.py::test_c32_derivatives_match_central_differences[s4]",
+    # 91 s, 63 s (the analysis variants' QPs vs Clarabel, test_paper_analysis's trials; the trial loop's other tests)
+    "test_balance.py::test_straight_path_and_zero_angular_momentum_trials_keep_their_constraint",
+    "test_balance.py::test_a_qp_left_unsolved_step_after_step_ends_the_trial",
+    # 98 s, 67 s (test_degenerate's duplicated contacts, test_api's masked contacts and mass)
+    "test_properties.py::test_permutation_and_masked_or_duplicate_contacts",
+    "test_properties.py::test_mass_scaling",
+    # 40 s, 50 s (the 2-contact settings)
+    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s3]",
+    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s4]",
+    # 53 s, 39 s (the 2-contact settings)
+    "test_capturability.py::test_flywheel_agrees_with_reference[s3-10.0]",
+    "test_capturability.py::test_flywheel_agrees_with_reference[s4-60.0]",
+    # 42 s ([s2c]), 37 s (the plain and batch solves), 45 s (test_api's one compilation per shape)
+    "test_api.py::test_grad_of_margin_matches_finite_differences[s3]",
+    "test_qp.py::test_warm_start_converges_faster_and_to_the_same_point",
+    "test_degenerate.py::test_verdict_does_not_depend_on_the_batch_size",
+}
+
+
+def pytest_collection_modifyitems(session, config, items):
+  rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+  items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within a file kept
+  for item in items:
+    if item.nodeid.split("/")[-1] in EXTENDED:
+      item.add_marker(pytest.mark.extended)
+
+
 def pytest_collection_finish(session):
   if _PROGRESS:
     with open(_PROGRESS, "a") as f:
@@ -67,6 +121,29 @@ def _release_compiled_programs():
     import gc
     jax.clear_caches()
     gc.collect()
+
+
+# With CAPJAX_TEST_COMPILE_LOG set, every test appends "<nodeid> <seconds in XLA's
+# backend compile> <compiles>" to that file: on the 2-core CI machine most of the
+# suite's time is compilation, and this says which tests pay it.
+_COMPILE_LOG = os.environ.get("CAPJAX_TEST_COMPILE_LOG")
+_compile_time = [0.0, 0]
+
+if _COMPILE_LOG:
+  def _count_compile(event, duration, **_):
+    if event == "/jax/core/compile/backend_compile_duration":
+      _compile_time[0] += duration
+      _compile_time[1] += 1
+  jax.monitoring.register_event_duration_secs_listener(_count_compile)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+  start = list(_compile_time)
+  yield  # setup (module fixtures included), call and teardown
+  if _COMPILE_LOG:
+    with open(_COMPILE_LOG, "a") as f:
+      f.write(f"{item.nodeid} {_compile_time[0] - start[0]:.2f} {_compile_time[1] - start[1]}\n")
 
 
 def pytest_runtest_logreport(report):

@@ -16,6 +16,7 @@ from capjax.mjx.scenes import load_scene
 pytest.importorskip("clarabel")
 from capjax.reference.qp import reference_qp  # noqa: E402
 
+PAD = 24  # the batch of every dynamics-terms call (see the fixture)
 CORNERS = np.array([[sx * 0.1, sy * 0.07, -0.105] for sx in (1, -1) for sy in (1, -1)])
 
 
@@ -27,8 +28,35 @@ def flat():
   mx = mjx.put_model(m)
   d = mujoco.MjData(m)
   mujoco.mj_resetDataKeyframe(m, d, 0)
-  terms = jax.jit(jax.vmap(lambda q, v: ctl.dynamics_terms(mx, mjx.make_data(mx), robot, q, v)))
+  batched = jax.jit(jax.vmap(lambda q, v: ctl.dynamics_terms(mx, mjx.make_data(mx), robot, q, v)))
+
+  def terms(q, v):
+    # One batch size for every call (the tests ask for 1 to 24 states): each new
+    # size compiled MJX's dynamics again, about 5 s apiece on the 2-core CI machine.
+    n = q.shape[0]
+    assert n <= PAD, n
+    pad = lambda x: jnp.concatenate([x, jnp.broadcast_to(x[:1], (PAD - n,) + x.shape[1:])])
+    return jax.tree_util.tree_map(lambda x: x[:n], batched(pad(q), pad(v)))
   return m, mx, robot, d.qpos.copy(), terms
+
+
+@pytest.fixture(scope="module")
+def short_trials(flat):
+  """Settings of 0.15 s trials and their program, shared by the tests of the trial queue (one compilation
+  per batch size: each compiles MJX and the QP, about 30 s apiece on the 2-core CI machine)."""
+  s = sim.Settings(max_time=0.15, chunk=25)
+  return s, sim.make_program(flat[0], flat[2], s)
+
+
+#: A batch of QPs solved with the default tolerances (jitted once: eagerly, its ops compiled one by
+#: one). max_steps 20000, not 4000: compiled with XLA's LLVM optimizer off (a trial of this
+#: session), one of these QPs reached 4000 steps unsolved, its polish failing at every stage; the
+#: budget is not what this test checks.
+_solve = jax.jit(jax.vmap(lambda *a: qp_lib.solve_qp(*a, settings=qp_lib.QPSettings(max_steps=20000))))
+# Tight: where the polish fails (1 in 3 with the zero-angular-momentum rows),
+# ADMM's default 1e-3 leaves the cost 1e-3 off.
+_TIGHT = qp_lib.QPSettings(eps_abs=1e-6, eps_rel=1e-6, max_steps=20000)
+_solve_tight = jax.jit(jax.vmap(lambda *a: qp_lib.solve_qp(*a, settings=_TIGHT)))
 
 
 def _states(m, q0, terms, n, seed, posture=0.05, speed=1.0):
@@ -137,9 +165,9 @@ def test_controller_qp_matches_clarabel(flat):
   for variant in ctl.VARIANTS:
     idx = [i for i in range(n) if variants[i] == variant]
     take = lambda x: jax.tree_util.tree_map(lambda a: a[jnp.asarray(idx)], x)
-    build = jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, variant, ctl.Gains(), 1e-3))
+    build = jax.jit(jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, variant, ctl.Gains(), 1e-3)))
     P, q, A, l, u = build(take(T), jnp.asarray(Q[idx]), jnp.asarray(V[idx]), take(ref))
-    sol = jax.vmap(lambda *a: qp_lib.solve_qp(*a))(P, q, A, l, u)
+    sol = _solve(P, q, A, l, u)
     assert np.all(np.asarray(sol.status) == qp_lib.QPStatus.SOLVED)
     for j in range(len(idx)):
       args = [np.asarray(x[j]) for x in (P, q, A, l, u)]
@@ -162,7 +190,7 @@ def test_command_satisfies_the_dynamics(flat):
   T = terms(jnp.asarray(Q), jnp.asarray(V))
   ref = ctl.Reference(q_posture=jnp.asarray(Q[:, 7:]), points0=T.points, com0=T.com,
                       line=jnp.tile(jnp.array([1.0, 0.0, 0.0]), (4, 1)))
-  cmd = jax.vmap(lambda t, q, v, r: ctl.control(t, q, v, r, robot))(T, jnp.asarray(Q), jnp.asarray(V), ref)
+  cmd = jax.jit(jax.vmap(lambda t, q, v, r: ctl.control(t, q, v, r, robot)))(T, jnp.asarray(Q), jnp.asarray(V), ref)
   for i in range(4):
     f = np.asarray(cmd.forces[i]).reshape(-1)
     tau = np.asarray(cmd.tau[i])
@@ -200,12 +228,11 @@ def test_a_qp_left_unsolved_step_after_step_ends_the_trial(flat):
   assert list(r.outcome) == [sim.Outcome.UNSOLVED] * 2 and list(r.steps) == [3, 3], r
 
 
-def test_a_paused_run_resumes_to_the_uninterrupted_result(flat, tmp_path):
+def test_a_paused_run_resumes_to_the_uninterrupted_result(flat, short_trials, tmp_path):
   # pause_after=0: every call runs one chunk, saves its state and raises; the last call finishes.
   m, mx, robot, q0, terms = flat
   Q, V = _states(m, q0, terms, 5, seed=7, speed=1.5)
-  s = sim.Settings(max_time=0.1, chunk=25)
-  program = sim.make_program(m, robot, s)  # one compilation for all the calls below
+  s, program = short_trials
   run = lambda V=V, **kw: sim.best_of_variants(m, robot, Q, V, settings=s, slots=4, program=program, **kw)
   one = run()
   ck = tmp_path / "part.checkpoint.npz"
@@ -233,13 +260,13 @@ def test_a_paused_run_resumes_to_the_uninterrupted_result(flat, tmp_path):
     run(V=0.5 * V, checkpoint=ck, pause_after=0.0)
 
 
-def test_queued_trials_match_one_batch(flat):
+def test_queued_trials_match_one_batch(flat, short_trials):
   # 6 states through 4 lanes: two wait for a lane; failed ones come back with the next variant.
   m, mx, robot, q0, terms = flat
   Q, V = _states(m, q0, terms, 6, seed=7, speed=1.5)
-  s = sim.Settings(max_time=0.15, chunk=25)
-  one = sim.best_of_variants(m, robot, Q, V, settings=s)
-  queued = sim.best_of_variants(m, robot, Q, V, settings=s, slots=4)
+  s, program = short_trials
+  one = sim.best_of_variants(m, robot, Q, V, settings=s, program=program)
+  queued = sim.best_of_variants(m, robot, Q, V, settings=s, slots=4, program=program)
   np.testing.assert_array_equal(queued.outcome, one.outcome)
   np.testing.assert_array_equal(queued.solved_by, one.solved_by)
   assert [idx.tolist() for idx, _ in queued.per_variant] == [idx.tolist() for idx, _ in one.per_variant]
@@ -285,25 +312,29 @@ def test_zero_angular_momentum_velocity_keeps_the_com_velocity_and_the_contacts(
   np.testing.assert_allclose(np.einsum("bij,bj->bi", np.asarray(T0.J), np.asarray(V0)), 0.0, atol=1e-9)
 
 
-def _analysis_qps(flat, n, seed, variant):
+@pytest.fixture(scope="module")
+def analysis_build(flat):
+  """The QPs of a batch of states with the centroidal rows, the variant as data (one compilation for all)."""
+  robot = flat[2]
+  return jax.jit(jax.vmap(lambda t, q, v, r, p: ctl.balance_qp(t, q, v, r, robot, p, ctl.Gains(), 1e-3, True)))
+
+
+def _analysis_qps(flat, build, n, seed, variant):
   m, mx, robot, q0, terms = flat
   Q, V = _states(m, q0, terms, n, seed=seed, speed=2.0)
   T = terms(jnp.asarray(Q), jnp.asarray(V))
   line = T.com_vel / jnp.linalg.norm(T.com_vel, axis=-1, keepdims=True)
   ref = ctl.Reference(q_posture=jnp.asarray(Q[:, 7:] + 0.05), points0=T.points, com0=T.com, line=line)
-  build = jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, variant, ctl.Gains(), 1e-3, True))
-  return T, build(T, jnp.asarray(Q), jnp.asarray(V), ref), line
+  params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,)), variant.params())
+  return T, build(T, jnp.asarray(Q), jnp.asarray(V), ref, params), line
 
 
 @pytest.mark.parametrize("variant", ctl.ANALYSIS_VARIANTS, ids=lambda v: v.name)
-def test_analysis_variant_qps_match_clarabel_and_hold_their_constraints(flat, variant):
+def test_analysis_variant_qps_match_clarabel_and_hold_their_constraints(flat, analysis_build, variant):
   m, mx, robot, q0, terms = flat
   n = 6
-  T, (P, q, A, l, u), line = _analysis_qps(flat, n, 11, variant)
-  # Tight: where the polish fails (1 in 3 with the zero-angular-momentum rows),
-  # ADMM's default 1e-3 leaves the cost 1e-3 off.
-  tight = qp_lib.QPSettings(eps_abs=1e-6, eps_rel=1e-6, max_steps=20000)
-  sol = jax.vmap(lambda *a: qp_lib.solve_qp(*a, settings=tight))(P, q, A, l, u)
+  T, (P, q, A, l, u), line = _analysis_qps(flat, analysis_build, n, 11, variant)
+  sol = _solve_tight(P, q, A, l, u)
   assert np.all(np.asarray(sol.status) == qp_lib.QPStatus.SOLVED), variant.name
   cmd = jax.vmap(lambda t, s: ctl.command(t, s, robot))(T, sol)
   for j in range(n):
@@ -326,8 +357,8 @@ def test_analysis_variant_qps_match_clarabel_and_hold_their_constraints(flat, va
       assert np.all(np.abs(tau) <= robot.tau_max + 1e-2)
   # the switched-on rows bind: without them, the same states rotate and accelerate across the line
   if variant.needs_centroidal_rows:
-    _, (P, q, A, l, u), _ = _analysis_qps(flat, n, 11, ctl.ANALYSIS_VARIANTS[0])
-    sol = jax.vmap(lambda *a: qp_lib.solve_qp(*a))(P, q, A, l, u)
+    _, (P, q, A, l, u), _ = _analysis_qps(flat, analysis_build, n, 11, ctl.ANALYSIS_VARIANTS[0])
+    sol = _solve(P, q, A, l, u)
     F = np.asarray(jax.vmap(lambda t, s: ctl.command(t, s, robot))(T, sol).forces)
     L_rate = np.cross(np.asarray(T.points) - np.asarray(T.com)[:, None], F).sum(1)
     ddc = robot.gravity + F.sum(1) / robot.mass

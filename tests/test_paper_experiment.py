@@ -14,10 +14,11 @@ def _script():
   return load_script("paper_experiment")
 
 
-#: The settings with hand contacts (scenes wall_hand, two_hands): 2_coplanar runs end to end in
-#: test_a_paused_run_resumes_on_the_same_command, every scene's robot and keyframe in test_balance.py
-#: and test_mjx.py. These two alone took 549 s on the 2-core EPYC (session 12), the suite's heaviest test.
-MULTI_CONTACT = ["3_contacts", "4_contacts"]
+#: A setting with hand contacts (scene two_hands: both hands and both feet): 2_coplanar runs end
+#: to end in test_a_paused_run_resumes_on_the_same_command, every scene's robot and keyframe in
+#: test_balance.py and test_mjx.py. With 3_contacts as well this test took 549 s on the 2-core
+#: EPYC, the suite's heaviest, each scene compiling its own simulation.
+MULTI_CONTACT = ["4_contacts"]
 
 
 def test_experiment_runs_the_multi_contact_settings(tmp_path):
