@@ -31,8 +31,8 @@ def testdata():
 _PROGRESS = os.environ.get("CAPJAX_TEST_PROGRESS")
 
 
-# The costliest test files first (measured on the 2-core CI machine, where
-# compilation dominates): CI runs them with ``-n 2 --dist loadfile``, one file
+# The costliest test files first (by compile time per file, measured with
+# CAPJAX_TEST_COMPILE_LOG on the project's 2-core AMD EPYC): CI runs them with ``-n 2 --dist loadfile``, one file
 # per worker at a time, so a heavy file drawn last would leave the other worker
 # idle for its length. The rest keep pytest's order. pytest-xdist would by
 # default hand out the files with the most tests first (the 201 cheap ones of
@@ -49,9 +49,10 @@ def pytest_configure(config):
 
 
 #: Tests left out of CI's run (README: ``-m "not extended"``; ``pytest -m extended`` runs them):
-#: the costliest whose ground another test of the CI run covers (seconds of XLA compilation each,
-#: measured on the 2-core CI machine with CAPJAX_TEST_COMPILE_LOG, in brackets what stays).
-#: The whole suite ran past CI's 90 minutes; these are about 20 minutes of one worker.
+#: the costliest whose ground another test of the CI run covers. The numbers are each test's
+#: seconds of XLA compilation (CAPJAX_TEST_COMPILE_LOG, 2-core AMD EPYC, in a trial run with
+#: XLA's LLVM optimizer off; at the default level compiling takes longer), 1,001 s in all; in
+#: parentheses what stays. The whole suite ran past CI's 90 minutes.
 EXTENDED = {
     # 80-100 s each (the 2-contact settings stay, s2c and s2 sharing their compilations)
     "test_gradients.py::test_directional_derivatives_match_central_differences[s3]",

@@ -32,7 +32,7 @@ def flat():
 
   def terms(q, v):
     # One batch size for every call (the tests ask for 1 to 24 states): each new
-    # size compiled MJX's dynamics again, about 5 s apiece on the 2-core CI machine.
+    # size compiled MJX's dynamics again.
     n = q.shape[0]
     assert n <= PAD, n
     pad = lambda x: jnp.concatenate([x, jnp.broadcast_to(x[:1], (PAD - n,) + x.shape[1:])])
@@ -42,17 +42,14 @@ def flat():
 
 @pytest.fixture(scope="module")
 def short_trials(flat):
-  """Settings of 0.15 s trials and their program, shared by the tests of the trial queue (one compilation
-  per batch size: each compiles MJX and the QP, about 30 s apiece on the 2-core CI machine)."""
+  """Settings of 0.15 s trials and their program, shared by the tests of the trial queue (each program
+  compiles MJX's step and the QP once per batch size, for every test that makes its own)."""
   s = sim.Settings(max_time=0.15, chunk=25)
   return s, sim.make_program(flat[0], flat[2], s)
 
 
-#: A batch of QPs solved with the default tolerances (jitted once: eagerly, its ops compiled one by
-#: one). max_steps 20000, not 4000: compiled with XLA's LLVM optimizer off (a trial of this
-#: session), one of these QPs reached 4000 steps unsolved, its polish failing at every stage; the
-#: budget is not what this test checks.
-_solve = jax.jit(jax.vmap(lambda *a: qp_lib.solve_qp(*a, settings=qp_lib.QPSettings(max_steps=20000))))
+#: A batch of QPs solved with the default settings (jitted once: eagerly, its ops compiled one by one).
+_solve = jax.jit(jax.vmap(lambda *a: qp_lib.solve_qp(*a)))
 # Tight: where the polish fails (1 in 3 with the zero-angular-momentum rows),
 # ADMM's default 1e-3 leaves the cost 1e-3 off.
 _TIGHT = qp_lib.QPSettings(eps_abs=1e-6, eps_rel=1e-6, max_steps=20000)
