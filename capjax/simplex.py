@@ -268,7 +268,11 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   # Decreasing and blocking within a few ulps of theta (zero now, in
   # particular): a piece shorter than the resolution of alpha would make no
   # progress, and a longer one must be walked before this row may leave.
-  ulps = 4 * jnp.finfo(T.dtype).eps * (1.0 + jnp.abs(theta))
+  # The resolution is relative to theta: an absolute floor (4 eps (1 + |theta|))
+  # let float32 skip a walkable piece of 5e-7 at alpha = 0.147, and the basis
+  # the pivot gave was infeasible there (-4e-5), so the repair pivoted back and
+  # forth until the cap (tests/test_degenerate.py, docs/benchmarks.md item 7).
+  ulps = 4 * jnp.finfo(T.dtype).eps * jnp.abs(theta)
   dec = (x1 < -tol) & (x <= -x1 * ulps)
   art_off = (jnp.abs(x) > tol) | (jnp.abs(x1) > tol)
   violated = not_t & jnp.where(art, art_off, now_neg | dec)
