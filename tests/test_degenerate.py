@@ -28,6 +28,19 @@ wall_nrm = np.tile([-1.0, 0, 0], (4, 1))
 wall2_pts = wall_pts * np.array([-1, 1, 1])
 hp, hn = handle([0.0, 0.0, 1.6])
 
+SHORT_COM = [-0.2870057678660254, -0.40521610085842774, 0.34901031931617055]
+SHORT_VEL = [-0.9565088962492667, -0.15499129100593168, -0.5619864676736621]
+SHORT_P = np.array([[-0.5932178709919069, -0.4793448394403097, 0.3852536565233037],
+                    [-0.39702089653195455, -0.5052917052310784, 0.4141241842011391],
+                    [-0.38632795620727683, -0.37343957529540606, 0.45995732568892567],
+                    [-0.5825249306672291, -0.3474927095046374, 0.43108679801109023],
+                    [0.2965250255103966, 0.14434540784324598, 0.47516290365936964],
+                    [0.48056789396738975, 0.12146692674969253, 0.5500281003329499],
+                    [0.5104223032479431, 0.2542525265051616, 0.5172150123330439],
+                    [0.32637943479095, 0.2771310075987151, 0.44234981565946363]])
+SHORT_N = np.repeat([[-0.17842381920151046, -0.31012903072491377, 0.933801330606876],
+                     [-0.32822522956019823, 0.295502537885594, 0.8971880788236815]], 4, axis=0)
+
 CASES = [
     ("single_point", [0.0, 0, 1.0], [0.2, 0, 0], np.zeros((1, 3)), np.array([[0, 0, 1.0]])),
     ("single_point_above", [0.0, 0, 1.0], [0, 0, -0.3], np.zeros((1, 3)), np.array([[0, 0, 1.0]])),
@@ -38,6 +51,11 @@ CASES = [
     ("duplicated_contacts", [0.02, 0, 0.9], [0.3, -0.2, 0.1], np.vstack([P2, P2]), np.vstack([N2, N2])),
     ("unnormalized_normals", [0.02, 0, 0.9], [0.3, -0.2, 0.1], P2, N2 * np.linspace(0.2, 5, 8)[:, None]),
     ("coplanar_tilted", [0.02, 0, 0.9], [0.3, 0.2, 0.1], P2, np.tile([0.2, 0, 1.0], (8, 1))),
+    # Regression: state 1705 of random_multi_contact(PRNGKey(0), 2000, 2) (scripts/gpu_quick.py's pool), C2.
+    # At alpha = 0.147 a row of the walk's tableau reached 0 after 5e-7 more; in float32 the dual repair took
+    # that for less than alpha's resolution and pivoted at once, the new basis was infeasible there (-4e-5,
+    # past the tolerance), and the repair pivoted back and forth until the cap (MAX_ITERATIONS).
+    ("float32_short_piece_cycle", SHORT_COM, SHORT_VEL, SHORT_P, SHORT_N),
 ]
 
 
@@ -95,35 +113,6 @@ def test_tiny_pivot_in_a_degenerate_vertex_is_refused():
     r = capjax.capturability(com, np.zeros(3), capjax.make_contacts(pts, nrm, 0.5))
     assert int(r.status) == Status.ZERO_VELOCITY and bool(r.capturable)
   assert reference_capturability(com, np.zeros(3), P, N, 0.5 * np.ones(9)).capturable
-
-def test_float32_walk_through_a_short_piece_does_not_cycle():
-  """Regression: state 1705 of ``random_multi_contact(PRNGKey(0), 2000, 2)`` (scripts/gpu_quick.py's pool).
-
-  At alpha = 0.147 a row of the walk's tableau reached 0 after 5e-7 more; in
-  float32 the dual repair took that for less than alpha's resolution and
-  pivoted at once, the new basis was infeasible there (-4e-5, past the
-  tolerance), and the repair pivoted back and forth until the cap
-  (``Status.MAX_ITERATIONS``; float64 and the reference say C2).
-  """
-  com = [-0.2870057678660254, -0.40521610085842774, 0.34901031931617055]
-  vel = [-0.9565088962492667, -0.15499129100593168, -0.5619864676736621]
-  P = np.array([[-0.5932178709919069, -0.4793448394403097, 0.3852536565233037],
-                [-0.39702089653195455, -0.5052917052310784, 0.4141241842011391],
-                [-0.38632795620727683, -0.37343957529540606, 0.45995732568892567],
-                [-0.5825249306672291, -0.3474927095046374, 0.43108679801109023],
-                [0.2965250255103966, 0.14434540784324598, 0.47516290365936964],
-                [0.48056789396738975, 0.12146692674969253, 0.5500281003329499],
-                [0.5104223032479431, 0.2542525265051616, 0.5172150123330439],
-                [0.32637943479095, 0.2771310075987151, 0.44234981565946363]])
-  N = np.repeat([[-0.17842381920151046, -0.31012903072491377, 0.933801330606876],
-                 [-0.32822522956019823, 0.295502537885594, 0.8971880788236815]], 4, axis=0)
-  ref = reference_capturability(np.array(com), np.array(vel), P, N, 0.5)
-  for dtype in (jnp.float64, jnp.float32):
-    c = lambda x: jnp.asarray(x, dtype)
-    r = capjax.capturability(c(com), c(vel), capjax.make_contacts(c(P), c(N), 0.5))
-    assert int(r.status) == NAMES[ref.status] == Status.C2, (dtype, Status(int(r.status)).name, ref.status)
-    assert bool(r.capturable) == ref.capturable
-
 
 def test_verdict_does_not_depend_on_the_batch_size():
   # A C3.3 restart starts at rest; the closed-form stop of a swing from rest
