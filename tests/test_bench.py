@@ -80,3 +80,18 @@ def test_profile_latency_counts_the_thunks_a_loop_executes():
   assert per_body >= 4
   extra = prof.thunks_per_call(loops[10], x, calls=5) - prof.thunks_per_call(loops[2], x, calls=5)
   assert 8 * (per_body - 2) <= extra <= 8 * (per_body + 2), (extra, per_body)
+
+
+def test_gpu_bound_counts_one_tableau_read_and_write_per_iteration():
+  # scripts/gpu_bound.py: two feet (8 points, 32 generators) give the engine's 8 x 41 tableau; in float32 an
+  # iteration moves 2 x 8 x 41 x 4 bytes, so 30 of them on a 1 TB/s card with no flop limit bound a state of
+  # 100 I/O bytes (float64) at 1e12 / (50 + 30 x 2,624) states/s; the I/O bound ignores iterations.
+  from conftest import load_script
+  gb = load_script("gpu_bound")
+  (io, carry), (rows, cols, tableau, io_bytes) = gb.bounds(8, 30, 60, 40, 4, 1e12, float("inf"))
+  assert (rows, cols, tableau, io_bytes) == (8, 41, 8 * 41 * 4, 50)
+  assert io == pytest.approx(1e12 / 50)
+  assert carry == pytest.approx(1e12 / (50 + 30 * 2 * 8 * 41 * 4))
+  # Arithmetic: the rank-one update alone, 2 x 8 x 41 flops per iteration.
+  (io, carry), _ = gb.bounds(8, 30, 60, 40, 4, float("inf"), 1e9)
+  assert io == carry == pytest.approx(1e9 / (30 * 2 * 8 * 41))
