@@ -2,6 +2,7 @@
 
   python scripts/balance_unsolved_check.py --scene flat --n 48
   python scripts/balance_unsolved_check.py --scene flat --n 48 --qp-stages 0:1,150:0.25   # a smaller budget
+  python scripts/balance_unsolved_check.py --scene two_hands --states out/states --indices 42 44 80   # given states
 
 Samples pushed states (``capjax.balance.sampling``), runs the standard
 controller on them to the end (``capjax.balance.simulate``), rebuilds the
@@ -35,6 +36,10 @@ def main(argv=None):
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--max-time", type=float, default=3.0)
   p.add_argument("--workers", type=int, default=1)
+  p.add_argument("--states", type=Path, help="directory of initial_<scene>.npz to load instead of sampling")
+  p.add_argument("--indices", type=int, nargs="+", help="with --states: run these states (default: the first n)")
+  p.add_argument("--centroidal-rows", action="store_true",
+                 help="give the QP the analysis's 5 centroidal rows (inactive for the standard controller)")
   p.add_argument("--qp-stages", type=qp_stages, default=None,
                  help="QP iteration budget per stage, e.g. 0:1,150:0.25 (default: capjax.balance.simulate.Settings)")
   args = p.parse_args(argv)
@@ -54,8 +59,15 @@ def main(argv=None):
   t0 = time.perf_counter()
   model = load_scene(args.scene)
   robot = ex.robot_for(model, args.scene)
-  states = sampling.sample_initial_states(args.scene, args.n, seed=args.seed, workers=args.workers)
-  settings = sim.Settings(max_time=args.max_time, qp_stages=args.qp_stages or sim.Settings().qp_stages)
+  if args.states:
+    loaded = sampling.load_initial_states(args.states / f"initial_{args.scene}.npz")
+    idx = np.asarray(args.indices if args.indices else np.arange(args.n))
+    states = type(loaded)(**{k: (v[idx] if isinstance(v, np.ndarray) and v.ndim else v)
+                             for k, v in loaded._asdict().items()})
+  else:
+    states = sampling.sample_initial_states(args.scene, args.n, seed=args.seed, workers=args.workers)
+  settings = sim.Settings(max_time=args.max_time, qp_stages=args.qp_stages or sim.Settings().qp_stages,
+                          centroidal_rows=args.centroidal_rows)
   program = sim.make_program(model, robot, settings)
   params = ctl.VARIANTS[0].params()
   trial = program.start(jnp.asarray(states.qpos), jnp.asarray(states.qvel))
@@ -63,16 +75,24 @@ def main(argv=None):
     trial = program.advance(trial, params)
   outcome = np.asarray(trial.outcome)
   print("outcomes:", {o.name: int(np.sum(outcome == o)) for o in sim.Outcome if o != sim.Outcome.RUNNING}, flush=True)
+  if args.indices:
+    print("  per state (index: outcome after steps): " + ", ".join(
+        f"{s}: {sim.Outcome(int(o)).name} after {int(n)}" for s, o, n in zip(args.indices, outcome, np.asarray(trial.steps))),
+        flush=True)
   mx = mjx.put_model(model)
   template = mjx.make_data(mx)
   terms = jax.vmap(lambda q, v: ctl.dynamics_terms(mx, template, robot, q, v))(trial.qpos, trial.qvel)
-  qps = jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, params, settings.gains, settings.dt))(
+  qps = jax.vmap(lambda t, q, v, r: ctl.balance_qp(t, q, v, r, robot, params, settings.gains, settings.dt,
+                                                        settings.centroidal_rows))(
       terms, trial.qpos, trial.qvel, trial.ref)
   for kind in (sim.Outcome.UNSOLVED, sim.Outcome.INFEASIBLE):
     idx = np.nonzero(outcome == kind)[0]
-    verdicts = collections.Counter(reference_qp(*(np.asarray(a[i]) for a in qps)).status for i in idx)
-    print(f"{kind.name}: {idx.size} trials; Clarabel on the QP at their last state: {dict(verdicts)}; "
-          f"steps {np.asarray(trial.steps)[idx].tolist()}", flush=True)
+    each = [reference_qp(*(np.asarray(a[i]) for a in qps)).status for i in idx]
+    print(f"{kind.name}: {idx.size} trials; Clarabel on the QP at their last state: "
+          f"{dict(collections.Counter(each))}; steps {np.asarray(trial.steps)[idx].tolist()}", flush=True)
+    if args.indices:
+      print("  per state (index: Clarabel): " + ", ".join(f"{s}: {v}" for s, v in zip(np.asarray(args.indices)[idx], each)),
+            flush=True)
   print(f"{time.perf_counter() - t0:.0f} s", flush=True)
 
 

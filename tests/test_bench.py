@@ -95,3 +95,14 @@ def test_gpu_bound_counts_one_tableau_read_and_write_per_iteration():
   # Arithmetic: the rank-one update alone, 2 x 8 x 41 flops per iteration.
   (io, carry), _ = gb.bounds(8, 30, 60, 40, 4, float("inf"), 1e9)
   assert io == carry == pytest.approx(1e9 / (30 * 2 * 8 * 41))
+
+
+def test_explain_misses_picks_the_missed_falls_and_on_request_the_false_alarms():
+  # scripts/explain_misses.py reruns the falls capjax called capturable (margin > 0), and with --false-alarms
+  # the recoveries it called not capturable (margin <= 0; a zero margin is a "will fall" label).
+  from conftest import load_script
+  em = load_script("explain_misses")
+  fell = np.array([True, True, False, False, True, False])
+  margin = np.array([0.5, -0.1, 0.0, 0.2, 1e-9, -3.0])
+  assert em.picked(fell, margin).tolist() == [0, 4]
+  assert em.picked(fell, margin, false_alarms=True).tolist() == [0, 2, 4, 5]
