@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 
 def cpu_model() -> str:
@@ -170,9 +169,7 @@ def part_states(setting: str, scene: str, args):
   from capjax.balance import sampling
   path = args.states / f"initial_{scene}.npz" if args.states else None
   cache = states_cache_path(args.out, setting, args.start, args.n, args.seed) if args.pause_after is not None else None
-  part = slice(args.start, args.start + args.n)
-  take = lambda st: type(st)(**{k: (v[part] if isinstance(v, np.ndarray) and v.ndim else v)
-                                for k, v in st._asdict().items()})
+  take = lambda st: sampling.take_states(st, slice(args.start, args.start + args.n))
   t0 = time.perf_counter()
   if path and path.exists():
     states = take(sampling.load_initial_states(path))

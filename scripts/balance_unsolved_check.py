@@ -38,11 +38,15 @@ def main(argv=None):
   p.add_argument("--workers", type=int, default=1)
   p.add_argument("--states", type=Path, help="directory of initial_<scene>.npz to load instead of sampling")
   p.add_argument("--indices", type=int, nargs="+", help="with --states: run these states (default: the first n)")
+  p.add_argument("--max-unsolved", type=int, default=None,
+                 help="capped QP steps in a row that end a trial (default: capjax.balance.simulate.Settings)")
   p.add_argument("--centroidal-rows", action="store_true",
                  help="give the QP the analysis's 5 centroidal rows (inactive for the standard controller)")
   p.add_argument("--qp-stages", type=qp_stages, default=None,
                  help="QP iteration budget per stage, e.g. 0:1,150:0.25 (default: capjax.balance.simulate.Settings)")
   args = p.parse_args(argv)
+  if args.indices and not args.states:
+    p.error("--indices needs --states")
   import jax
   jax.config.update("jax_enable_x64", True)
   import jax.numpy as jnp
@@ -61,13 +65,12 @@ def main(argv=None):
   robot = ex.robot_for(model, args.scene)
   if args.states:
     loaded = sampling.load_initial_states(args.states / f"initial_{args.scene}.npz")
-    idx = np.asarray(args.indices if args.indices else np.arange(args.n))
-    states = type(loaded)(**{k: (v[idx] if isinstance(v, np.ndarray) and v.ndim else v)
-                             for k, v in loaded._asdict().items()})
+    states = sampling.take_states(loaded, np.asarray(args.indices) if args.indices else slice(0, args.n))
   else:
     states = sampling.sample_initial_states(args.scene, args.n, seed=args.seed, workers=args.workers)
   settings = sim.Settings(max_time=args.max_time, qp_stages=args.qp_stages or sim.Settings().qp_stages,
-                          centroidal_rows=args.centroidal_rows)
+                          centroidal_rows=args.centroidal_rows,
+                          max_unsolved=args.max_unsolved or sim.Settings().max_unsolved)
   program = sim.make_program(model, robot, settings)
   params = ctl.VARIANTS[0].params()
   trial = program.start(jnp.asarray(states.qpos), jnp.asarray(states.qvel))

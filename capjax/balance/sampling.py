@@ -747,6 +747,12 @@ def _pool(workers: int):
 # Files and command line.
 
 
+def take_states(states: InitialStates, index) -> InitialStates:
+  """The states ``index`` (a slice or integer indices) of ``states``; scalar fields are kept."""
+  return type(states)(**{k: (v[index] if isinstance(v, np.ndarray) and v.ndim else v)
+                         for k, v in states._asdict().items()})
+
+
 def save_initial_states(path, states: InitialStates) -> None:
   """Writes ``states`` to ``path`` (``.npz``; folders are created)."""
   path = Path(path)
