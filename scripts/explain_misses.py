@@ -65,13 +65,13 @@ def main(argv=None):
 
   r = ex.load_result(args.part)
   scene = ex.SETTINGS[r.setting]
-  states = sampling.load_initial_states(args.states / f"initial_{scene}.npz")
+  loaded = sampling.load_initial_states(args.states / f"initial_{scene}.npz")
   n = r.fell.shape[0]
-  qpos = np.asarray(states.qpos)[args.start:args.start + n]
-  qvel = np.asarray(states.qvel)[args.start:args.start + n]
-  if qpos.shape[0] < n:
-    raise SystemExit(f"{args.states} holds {states.qpos.shape[0]} states of {scene}, the part needs "
+  states = sampling.take_states(loaded, slice(args.start, args.start + n))
+  if states.qpos.shape[0] < n:
+    raise SystemExit(f"{args.states} holds {loaded.qpos.shape[0]} states of {scene}, the part needs "
                      f"{args.start + n}")
+  qpos, qvel = np.asarray(states.qpos), np.asarray(states.qvel)
   margin, status = r.margins["capjax"], r.margins["capjax_status"]
   idx = picked(r.fell, margin, args.false_alarms)
   by_name = {v.name: v for v in ctl.ANALYSIS_VARIANTS}

@@ -22,8 +22,8 @@ Each is also bounded by arithmetic: the rank-one update of a pivot alone is
 pool's mean (every lane busy to the end) and its maximum (a lockstep batch
 with no compaction, where every lane waits for the slowest state).
 
-The cards' peaks are the vendors' data-sheet figures (``--cards`` to change
-them); nothing here is measured on a GPU. Compare with the GPU rows of
+The cards' peaks are the vendors' data-sheet figures (``CARDS`` below);
+nothing here is measured on a GPU. Compare with the GPU rows of
 ``docs/benchmarks.md``.
 """
 
