@@ -3,13 +3,18 @@
   python scripts/balance_unsolved_check.py --scene flat --n 48
   python scripts/balance_unsolved_check.py --scene flat --n 48 --qp-stages 0:1,150:0.25   # a smaller budget
   python scripts/balance_unsolved_check.py --scene two_hands --states out/states --indices 42 44 80   # given states
+  python scripts/balance_unsolved_check.py --scene two_hands --states out/states --indices 42 44 --residuals
 
 Samples pushed states (``capjax.balance.sampling``), runs the standard
 controller on them to the end (``capjax.balance.simulate``), rebuilds the
 controller's QP at the last state of every trial that ended ``UNSOLVED`` (the
 ADMM used its whole budget on 10 steps in a row) and asks Clarabel (float64
 interior point, ``capjax.reference.qp``) whether it is feasible. Prints the
-outcomes and Clarabel's verdicts.
+outcomes and Clarabel's verdicts. ``--residuals`` steps the trials one control
+step per call and prints, per state, how far the commands of its capped steps
+were from satisfying the QP's constraints (the ADMM iterate's primal residual,
+in the problem's units, the largest row): what a longer ``max_unsolved``
+would let a trial apply.
 """
 
 from __future__ import annotations
@@ -42,6 +47,8 @@ def main(argv=None):
                  help="capped QP steps in a row that end a trial (default: capjax.balance.simulate.Settings)")
   p.add_argument("--centroidal-rows", action="store_true",
                  help="give the QP the analysis's 5 centroidal rows (inactive for the standard controller)")
+  p.add_argument("--residuals", action="store_true",
+                 help="one control step per call; print each state's capped steps and their primal residuals")
   p.add_argument("--qp-stages", type=qp_stages, default=None,
                  help="QP iteration budget per stage, e.g. 0:1,150:0.25 (default: capjax.balance.simulate.Settings)")
   args = p.parse_args(argv)
@@ -53,6 +60,7 @@ def main(argv=None):
   from mujoco import mjx
 
   from capjax.balance import controller as ctl
+  from capjax.balance.qp import QPStatus as qp_status
   from capjax.balance import experiment as ex
   from capjax.balance import sampling
   from capjax.balance import simulate as sim
@@ -71,17 +79,38 @@ def main(argv=None):
   settings = sim.Settings(max_time=args.max_time, qp_stages=args.qp_stages or sim.Settings().qp_stages,
                           centroidal_rows=args.centroidal_rows,
                           max_unsolved=args.max_unsolved or sim.Settings().max_unsolved)
+  if args.residuals:
+    settings = settings._replace(chunk=1)
   program = sim.make_program(model, robot, settings)
   params = ctl.VARIANTS[0].params()
   trial = program.start(jnp.asarray(states.qpos), jnp.asarray(states.qvel))
+  capped = [[] for _ in range(trial.outcome.shape[0])]  # per state: (step, primal residual) of its capped steps
+  solved_res = np.zeros(trial.outcome.shape[0])
   while np.any(np.asarray(trial.outcome) == sim.Outcome.RUNNING):
+    live = np.asarray(trial.outcome) == sim.Outcome.RUNNING
     trial = program.advance(trial, params)
+    if args.residuals:
+      status, res = np.asarray(trial.warm.status), np.asarray(trial.warm.primal_residual)
+      for i in np.nonzero(live)[0]:
+        if status[i] == qp_status.MAX_STEPS:
+          capped[i].append((int(trial.steps[i]), float(res[i])))
+        else:
+          solved_res[i] = max(solved_res[i], res[i])
   outcome = np.asarray(trial.outcome)
   print("outcomes:", {o.name: int(np.sum(outcome == o)) for o in sim.Outcome if o != sim.Outcome.RUNNING}, flush=True)
   if args.indices:
     print("  per state (index: outcome after steps): " + ", ".join(
         f"{s}: {sim.Outcome(int(o)).name} after {int(n)}" for s, o, n in zip(args.indices, outcome, np.asarray(trial.steps))),
         flush=True)
+  if args.residuals:
+    names = args.indices if args.indices else range(outcome.size)
+    for i, name in enumerate(names):
+      c = np.asarray(capped[i]).reshape(-1, 2)
+      runs = np.split(c[:, 0], np.nonzero(np.diff(c[:, 0]) != 1)[0] + 1) if c.size else []
+      print(f"  state {name}: {sim.Outcome(int(outcome[i])).name}; {len(c)} capped steps in {len(runs)} runs "
+            f"(longest {max((len(r) for r in runs), default=0)}); primal residual on capped steps: "
+            + (f"median {np.median(c[:, 1]):.3g}, max {np.max(c[:, 1]):.3g}" if c.size else "-")
+            + f"; on solved steps max {solved_res[i]:.3g}", flush=True)
   mx = mjx.put_model(model)
   template = mjx.make_data(mx)
   terms = jax.vmap(lambda q, v: ctl.dynamics_terms(mx, template, robot, q, v))(trial.qpos, trial.qvel)

@@ -16,7 +16,12 @@ contacts hold exactly as long as the QP is feasible. A trial ends
   sample of 327 budget-capped controller QPs, Clarabel called 252 infeasible,
   and the trials that stay capped step after step are the infeasible ones. A
   trial that went on would apply commands that violate the constraints (feet
-  that pull on the ground).
+  that pull on the ground). The default of 50 steps (50 ms) comes from
+  ``scripts/balance_unsolved_check.py`` (docs/results.md): with 10, 3 of 107
+  ``UNSOLVED`` ends of 256 flat trials and 2 of 13 on 4 contacts were QPs that
+  Clarabel solves, and 4 of those 5 trials recover with 50; with 50, all 68
+  ``UNSOLVED`` ends of the flat trials are infeasible QPs, and no trial whose
+  QP ended infeasible with 10 recovers.
 
 :func:`run_trials` advances a fixed batch of lanes in jitted chunks of steps
 and, between chunks, gives the lanes of ended trials to queued ones, so the
@@ -118,7 +123,7 @@ class Settings(NamedTuple):
   max_time: float = 3.0
   recover_speed: float = 0.01
   slip: float = 0.1
-  max_unsolved: int = 10
+  max_unsolved: int = 50
   chunk: int = 250
   qp: qp_lib.QPSettings = qp_lib.QPSettings(eps_abs=1e-3, eps_rel=1e-3, polish_updates=2)
   qp_stages: Tuple[Tuple[int, float], ...] = ((0, 1.0), (500, 0.25))
