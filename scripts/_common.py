@@ -107,6 +107,8 @@ def add_trial_arguments(p, out: Path, chunk: int, chunk_help: str) -> None:
   p.add_argument("--qp-stages", type=qp_stages, default=None,
                  help="QP iteration budget per stage and the fraction of the batch it takes, e.g. 50:1,450:0.125 "
                       "(default: capjax.balance.simulate.Settings)")
+  p.add_argument("--max-unsolved", type=int, default=None,
+                 help="capped QP steps in a row that end a trial as UNSOLVED (default: capjax.balance.simulate.Settings)")
   p.add_argument("--slots", type=int, default=None, help="trials run at once (default: all of a setting's)")
   p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
   p.add_argument("--workers", type=int, default=None, help="sampling processes")
@@ -150,7 +152,8 @@ def trial_settings(args):
   """The :class:`capjax.balance.simulate.Settings` of :func:`add_trial_arguments`' options."""
   from capjax.balance import simulate as sim
   return sim.Settings(dt=args.dt, max_time=args.max_time, chunk=args.chunk,
-                      qp_stages=args.qp_stages or sim.Settings().qp_stages)
+                      qp_stages=args.qp_stages or sim.Settings().qp_stages,
+                      max_unsolved=args.max_unsolved or sim.Settings().max_unsolved)
 
 
 def states_cache_path(out: Path, setting: str, start: int, n: int, seed: int) -> Path:

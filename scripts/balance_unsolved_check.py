@@ -8,7 +8,7 @@
 Samples pushed states (``capjax.balance.sampling``), runs the standard
 controller on them to the end (``capjax.balance.simulate``), rebuilds the
 controller's QP at the last state of every trial that ended ``UNSOLVED`` (the
-ADMM used its whole budget on 10 steps in a row) and asks Clarabel (float64
+ADMM used its whole budget on ``Settings.max_unsolved`` steps in a row) and asks Clarabel (float64
 interior point, ``capjax.reference.qp``) whether it is feasible. Prints the
 outcomes and Clarabel's verdicts. ``--residuals`` steps the trials one control
 step per call and prints, per state, how far the commands of its capped steps

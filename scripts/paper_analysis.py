@@ -111,7 +111,7 @@ def report(s, args, command) -> str:
   lines = [start, "", f"### {s['setting']}: false predictions and CoM paths (Sec. V-D, V-E; Figs. 5-7)", "", how,
            "Each controller runs alone on every state (not the best of several); its own outcome is the ground truth",
            "that capjax's one margin is scored against. A fall: an infeasible QP, a contact point 10 cm off, a capped",
-           f"QP 10 steps in a row, or no recovery (`||v|| < 0.01`) within {args.max_time:g} s. The zero-angular-momentum",
+           f"QP {trial_settings(args).max_unsolved} steps in a row, or no recovery (`||v|| < 0.01`) within {args.max_time:g} s. The zero-angular-momentum",
            "controller starts from the state's velocity with its centroidal angular momentum removed (same CoM",
            "velocity, contacts at rest), as the paper does.", "",
            "| controller | states | falls | AUC | detection at 0 | false alarm at 0 | paper: detection | paper: false alarm |",
