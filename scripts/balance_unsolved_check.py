@@ -34,6 +34,16 @@ sys.path.insert(0, str(ROOT / "scripts"))
 from _common import machine, qp_stages  # noqa: E402
 
 
+def capped_summary(capped):
+  """``(capped steps, runs of consecutive ones, longest run, median residual, largest residual)`` of one
+  trial's ``[(step, primal residual), ...]`` at its capped steps (residuals NaN when there are none)."""
+  c = np.asarray(capped, float).reshape(-1, 2)
+  if not c.size:
+    return 0, 0, 0, float("nan"), float("nan")
+  runs = np.split(c[:, 0], np.nonzero(np.diff(c[:, 0]) != 1)[0] + 1)
+  return len(c), len(runs), max(len(r) for r in runs), float(np.median(c[:, 1])), float(np.max(c[:, 1]))
+
+
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   p.add_argument("--scene", default="flat")
@@ -105,11 +115,10 @@ def main(argv=None):
   if args.residuals:
     names = args.indices if args.indices else range(outcome.size)
     for i, name in enumerate(names):
-      c = np.asarray(capped[i]).reshape(-1, 2)
-      runs = np.split(c[:, 0], np.nonzero(np.diff(c[:, 0]) != 1)[0] + 1) if c.size else []
-      print(f"  state {name}: {sim.Outcome(int(outcome[i])).name}; {len(c)} capped steps in {len(runs)} runs "
-            f"(longest {max((len(r) for r in runs), default=0)}); primal residual on capped steps: "
-            + (f"median {np.median(c[:, 1]):.3g}, max {np.max(c[:, 1]):.3g}" if c.size else "-")
+      n, runs, longest, median, largest = capped_summary(capped[i])
+      print(f"  state {name}: {sim.Outcome(int(outcome[i])).name}; {n} capped steps in {runs} runs "
+            f"(longest {longest}); primal residual on capped steps: "
+            + (f"median {median:.3g}, max {largest:.3g}" if n else "-")
             + f"; on solved steps max {solved_res[i]:.3g}", flush=True)
   mx = mjx.put_model(model)
   template = mjx.make_data(mx)

@@ -106,3 +106,13 @@ def test_explain_misses_picks_the_missed_falls_and_on_request_the_false_alarms()
   margin = np.array([0.5, -0.1, 0.0, 0.2, 1e-9, -3.0])
   assert em.picked(fell, margin).tolist() == [0, 4]
   assert em.picked(fell, margin, false_alarms=True).tolist() == [0, 2, 4, 5]
+
+
+def test_unsolved_check_counts_runs_of_consecutive_capped_steps():
+  # scripts/balance_unsolved_check.py --residuals: steps 3, 4, 5 and 9, 10 are two runs, the longest of 3.
+  from conftest import load_script
+  uc = load_script("balance_unsolved_check")
+  capped = [(3, 0.1), (4, 0.5), (5, 0.2), (9, 2.0), (10, 0.3)]
+  assert uc.capped_summary(capped) == (5, 2, 3, pytest.approx(0.3), pytest.approx(2.0))
+  n, runs, longest, median, largest = uc.capped_summary([])
+  assert (n, runs, longest) == (0, 0, 0) and np.isnan(median) and np.isnan(largest)
