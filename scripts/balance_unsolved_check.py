@@ -104,7 +104,7 @@ def main(argv=None):
       for i in np.nonzero(live)[0]:
         if status[i] == qp_status.MAX_STEPS:
           capped[i].append((int(trial.steps[i]), float(res[i])))
-        else:
+        elif status[i] == qp_status.SOLVED:
           solved_res[i] = max(solved_res[i], res[i])
   outcome = np.asarray(trial.outcome)
   print("outcomes:", {o.name: int(np.sum(outcome == o)) for o in sim.Outcome if o != sim.Outcome.RUNNING}, flush=True)
