@@ -21,7 +21,8 @@ contacts hold exactly as long as the QP is feasible. A trial ends
   ``UNSOLVED`` ends of 256 flat trials and 2 of 13 on 4 contacts were QPs that
   Clarabel solves, and 4 of those 5 trials recover with 50; with 50, all 68
   ``UNSOLVED`` ends of the flat trials are infeasible QPs, and no trial whose
-  QP ended infeasible with 10 recovers.
+  QP ended infeasible with 10 recovers. The 4 that recover applied capped
+  iterates within 0.03 of the constraints (the falls' capped runs: 16-97).
 
 :func:`run_trials` advances a fixed batch of lanes in jitted chunks of steps
 and, between chunks, gives the lanes of ended trials to queued ones, so the
