@@ -139,3 +139,22 @@ def test_warm_start_from_the_solution_polishes_without_iterating():
   again = solve_qp(P, q, A, l, u, init=cold)
   assert int(again.status) == QPStatus.SOLVED and bool(again.polished) and int(again.iterations) == 0
   np.testing.assert_allclose(np.asarray(again.x), np.asarray(cold.x), rtol=1e-8, atol=1e-8)
+
+
+def test_a_bound_with_a_tiny_multiplier_joins_the_polish_by_its_position():
+  # x0 = 1 is held by a multiplier of 2e8 (a heavy cost pulls it to 2); x1 >= 0 is active with a multiplier
+  # of 2e-3, below the polish's relative threshold (1e-7 of the largest). Guessing from the multipliers alone
+  # drops the bound and the polish fails (the controller's QPs do this mid-run); with polish_bound_tol the
+  # row at its bound joins the guess, the polish succeeds and gives the exact optimum (1, 0).
+  P = jnp.diag(jnp.array([2e8, 2e-3]))
+  q = jnp.array([-4e8, 2e-3])
+  A = jnp.eye(2)
+  l, u = jnp.array([1.0, 0.0]), jnp.array([1.0, 10.0])
+  s = QPSettings(eps_abs=1e-3, eps_rel=1e-3)
+  plain = solve_qp(P, q, A, l, u, settings=s)
+  assert int(plain.status) == QPStatus.SOLVED and not bool(plain.polished)
+  sol = solve_qp(P, q, A, l, u, settings=s._replace(polish_bound_tol=1e-3))
+  assert int(sol.status) == QPStatus.SOLVED and bool(sol.polished)
+  np.testing.assert_allclose(np.asarray(sol.x), [1.0, 0.0], atol=1e-12)
+  assert float(sol.y[1]) == pytest.approx(-2e-3, rel=1e-6)  # an active lower bound: a negative multiplier
+  assert int(sol.iterations) < int(plain.iterations)

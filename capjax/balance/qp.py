@@ -88,7 +88,15 @@ class QPSettings(NamedTuple):
   ``polish_warm``: with a warm start, first polish on the warm start's active
   set, and stop there (0 iterations) where that succeeds (also without
   ``polish``). ``polish_updates``: active-set corrections after a failed
-  polish (see :func:`_polish`).
+  polish (see :func:`_polish`). ``polish_bound_tol``: rows whose multiplier
+  is zero but whose ``A x`` lies within this tolerance of a bound (relative to
+  ``1 + max |A x|``, in the scaled problem) join the polish's first guess at
+  that bound; 0 leaves the guess to the multipliers alone, as OSQP does. The
+  controller's QPs need it: mid-run, many generators sit at 0 with
+  multipliers of 1e-9 to 1e-7 against a largest one of 1 to 100 (the CoM
+  task's); ADMM, converged relative to the largest terms, leaves them at
+  zero, so a guess from the multipliers alone drops these bounds and its
+  polish fails.
   """
 
   max_steps: int = 4000
@@ -108,6 +116,7 @@ class QPSettings(NamedTuple):
   polish_stages: int = 3
   polish_warm: bool = True
   polish_updates: int = 0
+  polish_bound_tol: float = 0.0
 
 
 class _Scaled(NamedTuple):
@@ -394,6 +403,13 @@ def _polish(S: _Scaled, is_eq, x, y, s: QPSettings):
 
   hi = is_eq | (y > tol_y)
   lo = ~is_eq & (y < -tol_y)
+  if s.polish_bound_tol > 0:
+    Ax = S.A @ x
+    near = s.polish_bound_tol * (1.0 + jnp.max(jnp.abs(Ax)))
+    to_u, to_l = jnp.abs(Ax - S.u), jnp.abs(Ax - S.l)
+    free = ~is_eq & (jnp.abs(y) <= tol_y)
+    hi = hi | (free & (to_u <= near) & (to_u <= to_l))
+    lo = lo | (free & (to_l <= near) & (to_l < to_u))
   xp, yp, ok, hi, lo = solve_active(hi, lo)
   for _ in range(s.polish_updates):
     xn, yn, okn, hi_n, lo_n = solve_active(hi, lo & ~hi)

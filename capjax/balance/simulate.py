@@ -111,7 +111,10 @@ class Settings(NamedTuple):
       (:data:`capjax.balance.controller.ANALYSIS_VARIANTS`); 5 more rows for every variant.
     qp: the QP solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
       ``eps`` 1e-3 suffices because the polish makes solutions exact where it
-      succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5.
+      succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5. ``polish_bound_tol``
+      1e-3 (session 16, ``scripts/polish_check.py`` on 128 mid-run lanes of the
+      H200 run's checkpoint, 40 steps): polished QPs 68% -> 97%, ADMM iterations
+      per step 50 -> 13, QPs past the second stage's 50 iterations 33% -> 4%.
     qp_stages: ``(iterations, fraction of the batch)`` of :func:`~capjax.balance.qp.solve_qp_batch`.
       By default every QP first gets only the polish of the last step's active
       set with 2 active-set updates (it solved 87% of the mid-trial QPs of 63
@@ -126,7 +129,7 @@ class Settings(NamedTuple):
   slip: float = 0.1
   max_unsolved: int = 50
   chunk: int = 250
-  qp: qp_lib.QPSettings = qp_lib.QPSettings(eps_abs=1e-3, eps_rel=1e-3, polish_updates=2)
+  qp: qp_lib.QPSettings = qp_lib.QPSettings(eps_abs=1e-3, eps_rel=1e-3, polish_updates=2, polish_bound_tol=1e-3)
   qp_stages: Tuple[Tuple[int, float], ...] = ((0, 1.0), (500, 0.25))
   gains: ctl.Gains = ctl.Gains()
   centroidal_rows: bool = False
