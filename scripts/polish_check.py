@@ -10,8 +10,8 @@ per step (mean, and the share of QPs that needed more than the second stage's
 budget, which on the device each go through the small late stage), the share
 of QPs that ended polished, the wall time per step on this machine, and how
 far the trials' states drift apart from the first value's after the last
-step (the polish only changes which exact KKT point is taken, or replaces an
-ADMM iterate by an exact one).
+step (where the polish succeeds it replaces an ADMM iterate by the exact
+optimum).
 """
 
 from __future__ import annotations
@@ -53,23 +53,24 @@ def main(argv=None):
   print(machine(), flush=True)
   model = load_scene(args.scene)
   robot = ex.robot_for(model, args.scene)
-  z = np.load(args.checkpoint)
-  running = np.nonzero(z["lane_state"] >= 0)[0][:args.lanes]
-  leaves = [z[f"trial_{i}"][running] for i in range(sum(k.startswith("trial_") for k in z.files))]
-  variants = z["lane_variant"][running]
-  params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[ctl.VARIANTS[int(v)].params() for v in variants])
   mx = mjx.put_model(model)
   template = mjx.make_data(mx)
   base = sim.Settings(qp_stages=tuple(args.qp_stages), chunk=1)
+  zeros = lambda B, k: jnp.zeros((B, k), jnp.float64)
+  with np.load(args.checkpoint) as f:
+    lanes, lane_state, lane_variant = sim.checkpoint_trials(
+        f, lambda B: sim.start(mx, template, robot, zeros(B, model.nq), zeros(B, model.nv), base))
+  running = np.nonzero(lane_state >= 0)[0][:args.lanes]
+  lanes = jax.tree_util.tree_map(lambda a: a[running], lanes)
+  variants = lane_variant[running]
+  params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[ctl.VARIANTS[int(v)].params() for v in variants])
   second = args.qp_stages[1][0] if len(args.qp_stages) > 1 else 0
   first_states = None
   print(f"{running.size} running lanes of {args.checkpoint} (controllers {np.bincount(variants).tolist()}), "
         f"{args.steps} steps each; stages {args.qp_stages}", flush=True)
   for tol in args.bound_tol:
     settings = base._replace(qp=base.qp._replace(polish_bound_tol=tol))
-    shape = jax.eval_shape(lambda: sim.start(mx, template, robot, jnp.asarray(leaves[0][:2]),
-                                             jnp.asarray(leaves[1][:2]), settings))
-    trial = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shape), [jnp.asarray(a) for a in leaves])
+    trial = lanes
     advance = sim.make_advance(mx, robot, settings)
     its, polished, seconds = [], [], []
     for k in range(args.steps):

@@ -314,19 +314,29 @@ def _save_checkpoint(path: Path, fingerprint: str, trial: Trial, lane_state, lan
   os.replace(tmp, path)  # never a half-written checkpoint, even if the call is killed while saving
 
 
+def checkpoint_trials(f, template_fn) -> Tuple[Trial, np.ndarray, np.ndarray]:
+  """The lanes of a checkpoint (an open ``np.load`` of one): ``(trial, lane_state, lane_variant)``.
+
+  ``template_fn(B)`` starts ``B`` trials with the run's settings; only its
+  structure is used (nothing runs). ``lane_state`` is each lane's state index
+  (-1: empty), ``lane_variant`` its controller. Its settings need not be the
+  run's: ``scripts/polish_check.py`` advances a run's lanes with other ones.
+  """
+  lane_state, lane_variant = f["lane_state"], f["lane_variant"]
+  treedef = jax.tree_util.tree_structure(jax.eval_shape(lambda: template_fn(lane_state.size)))
+  trial = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(f[f"trial_{i}"]) for i in range(treedef.num_leaves)])
+  return trial, lane_state.copy(), lane_variant.copy()
+
+
 def _load_checkpoint(path: Path, fingerprint: str, template_fn):
   with np.load(path) as f:
     if str(f["fingerprint"]) != fingerprint:
       raise ValueError(f"checkpoint {path} belongs to another run (other states, variants, settings, dtype or "
                        "slots); delete it to start afresh")
-    lane_state, lane_variant = f["lane_state"], f["lane_variant"]
-    # The carry's structure, without running anything: that of a start on as many lanes.
-    treedef = jax.tree_util.tree_structure(jax.eval_shape(lambda: template_fn(lane_state.size)))
-    n_leaves = treedef.num_leaves
-    trial = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(f[f"trial_{i}"]) for i in range(n_leaves)])
+    trial, lane_state, lane_variant = checkpoint_trials(f, template_fn)
     out = {k: f[f"out_{k}"] for k, _ in _SUMMARY}
     pending = collections.deque(tuple(int(x) for x in row) for row in f["pending"])
-    return trial, lane_state.copy(), lane_variant.copy(), pending, out, f["ran"].copy(), float(f["seconds"])
+    return trial, lane_state, lane_variant, pending, out, f["ran"].copy(), float(f["seconds"])
 
 
 def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress, dtype, program, chain: bool,
