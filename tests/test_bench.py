@@ -97,6 +97,24 @@ def test_gpu_bound_counts_one_tableau_read_and_write_per_iteration():
   assert io == carry == pytest.approx(1e9 / (30 * 2 * 8 * 41))
 
 
+def test_cpu_bound_pivots_the_engines_tableau_as_gauss_jordan():
+  # scripts/cpu_bound.py: the bare loop must do the work of real pivots on the engine's tableau size (two feet:
+  # 8 x 41), or its speed bounds nothing. Checked against NumPy pivots with the same choice rule.
+  import jax.numpy as jnp
+  from conftest import load_script
+  cb = load_script("cpu_bound")
+  assert cb.tableau_shape(8) == (8, 41)
+  T = np.random.default_rng(0).normal(size=(4, 8, 41))
+  out = np.asarray(cb.bare_loop(jnp.asarray(T), 3, chunk=2))
+  for t, o in zip(T, out):
+    for _ in range(3):
+      j = np.argmax(np.abs(t[7, :38]))
+      r = np.argmax(np.abs(t[:6, j]))
+      t = t - np.outer(t[:, j] - np.eye(8)[r], t[r] / t[r, j])
+      assert np.allclose(t[:, j], np.eye(8)[r])
+    np.testing.assert_allclose(o, t, rtol=1e-9, atol=1e-9)
+
+
 def test_explain_misses_picks_the_missed_falls_and_on_request_the_false_alarms():
   # scripts/explain_misses.py reruns the falls capjax called capturable (margin > 0), and with --false-alarms
   # the recoveries it called not capturable (margin <= 0; a zero margin is a "will fall" label).
