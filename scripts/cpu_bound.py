@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import time
 
 import jax
 
@@ -41,18 +40,10 @@ import numpy as np  # noqa: E402
 
 import capjax  # noqa: E402
 from capjax import scenarios, simplex  # noqa: E402
-from profile_latency import loop_bodies  # noqa: E402  (scripts/ is on sys.path when run as a script)
-
-
-def best_of(fn, n=3):
-  """The best wall time [s] of ``n`` warm calls (after one call that compiles)."""
-  jax.block_until_ready(fn())
-  times = []
-  for _ in range(n):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    times.append(time.perf_counter() - t0)
-  return min(times)
+# scripts/ is on sys.path when run as a script
+from gpu_costs import best_of  # noqa: E402
+from gpu_quick import tiled  # noqa: E402
+from profile_latency import loop_bodies  # noqa: E402
 
 
 def bare_pivots(T, n_pivots: int):
@@ -109,9 +100,8 @@ def main():
   config = capjax.Config(chunk_size=args.chunk, compact=4)
   for k in args.contacts:
     pool = scenarios.random_multi_contact(jax.random.PRNGKey(0), args.pool, k)
-    reps = -(-batch // args.pool)
-    states = jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * reps)[:batch], pool)
-    run = jax.jit(lambda s: capjax.capturability(s, config=config))
+    states = tiled(pool, batch, jnp.float64)
+    run = jax.jit(lambda s: capjax.capturability(*s, config=config))
     t_engine = best_of(lambda: run(states), args.repeats)
     r = run(states)
     iters = np.asarray(r.n_pivots) + np.asarray(r.n_pieces)
