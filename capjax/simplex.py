@@ -106,6 +106,44 @@ class LP(NamedTuple):
   has_t: jax.Array
 
 
+def _index_of(x, best):
+  """The first index of ``best`` in the last axis of ``x``, int32 (NaN matches NaN, as in ``jnp.argmin``)."""
+  n = x.shape[-1]
+  hit = (x == best) | (jnp.isnan(x) & jnp.isnan(best))
+  return jnp.min(jnp.where(hit, jnp.arange(n, dtype=jnp.int32), n), axis=-1)
+
+
+def _on_cpu(two_pass, one_pass):
+  """``two_pass`` on the CPU, ``one_pass`` elsewhere (the choice is made when the program is lowered).
+
+  ``jnp.argmin`` lowers to one reduction over (value, index) pairs, which XLA's
+  CPU backend runs several times slower than a plain ``min`` (on a 1,024 x 41
+  batch: about 120-200 us against 15-45 us on the 2-core EPYC); a ``min`` for
+  the value and a second ``min`` over the indices where it is attained give
+  the same index (the first, on ties) in less time, and made the engine
+  1.2-1.8x faster there (docs/benchmarks.md, item 10). The GPU keeps the
+  program its numbers were measured with.
+  """
+  return lambda x: jax.lax.platform_dependent(x, cpu=two_pass, default=one_pass)
+
+
+def argmin(x) -> jax.Array:
+  """``jnp.argmin(x, axis=-1)`` as int32 (the first index on ties), by two plain reductions on the CPU."""
+  return _on_cpu(lambda x: _index_of(x, jnp.min(x, axis=-1, keepdims=True)),
+                 lambda x: jnp.argmin(x, axis=-1).astype(jnp.int32))(x)
+
+
+def argmax(x) -> jax.Array:
+  """``jnp.argmax(x, axis=-1)`` as int32 (for booleans the first True, else 0), by two plain reductions on the CPU."""
+  if x.dtype == jnp.bool_:
+    def two_pass(x):
+      i = _index_of(x, True)
+      return jnp.where(i == x.shape[-1], 0, i)
+  else:
+    two_pass = lambda x: _index_of(x, jnp.max(x, axis=-1, keepdims=True))
+  return _on_cpu(two_pass, lambda x: jnp.argmax(x, axis=-1).astype(jnp.int32))(x)
+
+
 def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True) -> jax.Array:
   """Gauss-Jordan pivot of the whole tableau on element ``(r, j)`` (a no-op where ``do`` is False).
 
@@ -145,7 +183,7 @@ def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
   T = jnp.concatenate([W, a[:, None], jnp.eye(m, dtype=dt), b0[:, None], b1[:, None]], axis=1)
   T = jnp.concatenate([T, jnp.zeros((2, layout.n_cols), dt)], axis=0)
   basis = layout.col_art + jnp.arange(m, dtype=jnp.int32)
-  r = jnp.argmax(jnp.abs(a)).astype(jnp.int32)
+  r = argmax(jnp.abs(a))
   has_t = jnp.abs(a[r]) > tol
   T = pivot(T, r, layout.col_t, has_t)
   basis = jnp.where(has_t & (jnp.arange(m) == r), layout.col_t, basis).astype(jnp.int32)
@@ -191,7 +229,7 @@ class Choice(NamedTuple):
 
 
 def _first(mask):
-  return jnp.argmax(mask).astype(jnp.int32)
+  return argmax(mask)
 
 
 def pivot_tol(v, cand, tol):
@@ -214,8 +252,8 @@ def _min_ratio(ratio, cand, magnitude, order, bland, tol):
   ratio = jnp.where(cand, ratio, jnp.inf)
   rmin = jnp.min(ratio)
   ties = cand & (ratio <= rmin + tol)
-  i_dantzig = jnp.argmax(jnp.where(ties, magnitude, -1.0))
-  i_bland = jnp.argmin(jnp.where(ties, order, jnp.iinfo(jnp.int32).max))
+  i_dantzig = argmax(jnp.where(ties, magnitude, -1.0))
+  i_bland = argmin(jnp.where(ties, order, jnp.iinfo(jnp.int32).max))
   return jnp.where(bland, i_bland, i_dantzig).astype(jnp.int32), rmin
 
 
@@ -225,7 +263,7 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
   d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
   elig = layout.is_lam() & (d < -tol)
   any_in = jnp.any(elig)
-  j_dantzig = jnp.argmin(jnp.where(elig, d, jnp.inf)).astype(jnp.int32)
+  j_dantzig = argmin(jnp.where(elig, d, jnp.inf))
   j = jnp.where(bland, _first(elig), j_dantzig)
   col = T[:layout.n_rows, j]
   x = jnp.maximum(rhs(T, layout, theta), 0.0)
@@ -280,8 +318,8 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   lead = jnp.where(jnp.abs(x) > tol, x, x1)
   s = jnp.where(art & (lead > 0), -1.0, 1.0).astype(T.dtype)
   score = jnp.where(now_neg | (art & (jnp.abs(x) > tol)), 1.0 + jnp.abs(x), jnp.abs(x1) / (1.0 + jnp.abs(x1)))
-  r_dantzig = jnp.argmax(jnp.where(violated, score, -1.0)).astype(jnp.int32)
-  r_bland = jnp.argmin(jnp.where(violated, lp.basis, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
+  r_dantzig = argmax(jnp.where(violated, score, -1.0))
+  r_bland = argmin(jnp.where(violated, lp.basis, jnp.iinfo(jnp.int32).max))
   r = jnp.where(bland, r_bland, r_dantzig)
   any_out = jnp.any(violated)
   row = T[r] * s[r]
@@ -333,7 +371,7 @@ def piece_end(lp: LP, layout: Layout, theta, tol, max_theta):
   dec = not_t & jnp.where(art, jnp.abs(x1) > tol, x1 < -tol)
   hit = jnp.where(art, theta, -x0 / jnp.where(dec, x1, -1.0))
   hit = jnp.where(dec, jnp.maximum(hit, theta), jnp.inf)
-  row = jnp.argmin(hit).astype(jnp.int32)
+  row = argmin(hit)
   end = jnp.min(hit)
   return jnp.minimum(end, max_theta), jnp.where(jnp.isfinite(end), row, -1)
 

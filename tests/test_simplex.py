@@ -87,3 +87,25 @@ def test_pivot_is_gauss_jordan():
   np.testing.assert_allclose(out[:, 5], np.eye(8)[2], atol=1e-12)
   np.testing.assert_allclose(out[2], np.asarray(T[2]) / float(T[2, 5]), rtol=1e-12)
   np.testing.assert_array_equal(np.asarray(simplex.pivot(T, 2, 5, False)), np.asarray(T))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int32, np.bool_])
+def test_argmin_argmax_pick_the_index_numpy_picks(dtype):
+  # The engine's choices are two plain reductions instead of jnp.argmin's
+  # (value, index) reduction; ties, infinities and NaN must pick as NumPy does.
+  rng = np.random.default_rng(1)
+  for trial in range(200):
+    n = int(rng.integers(1, 45))
+    x = rng.integers(-3, 3, size=(9, n)).astype(dtype)
+    if dtype in (np.float64, np.float32):
+      x[rng.random(x.shape) < 0.1] = np.inf
+      x[rng.random(x.shape) < 0.1] = -np.inf
+      if trial % 3 == 0:
+        x[rng.random(x.shape) < 0.05] = np.nan
+    if dtype is not np.bool_:
+      got = np.asarray(jax.vmap(simplex.argmin)(jnp.asarray(x)))
+      np.testing.assert_array_equal(got, np.argmin(x, axis=-1))
+      assert got.dtype == np.int32
+    got = np.asarray(jax.vmap(simplex.argmax)(jnp.asarray(x)))
+    np.testing.assert_array_equal(got, np.argmax(x, axis=-1))
+    assert got.dtype == np.int32
