@@ -228,10 +228,6 @@ class Choice(NamedTuple):
   degenerate: jax.Array
 
 
-def _first(mask):
-  return argmax(mask)
-
-
 def pivot_tol(v, cand, tol):
   """The smallest pivot magnitude accepted among the entries ``v`` where ``cand`` holds.
 
@@ -264,7 +260,7 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
   elig = layout.is_lam() & (d < -tol)
   any_in = jnp.any(elig)
   j_dantzig = argmin(jnp.where(elig, d, jnp.inf))
-  j = jnp.where(bland, _first(elig), j_dantzig)
+  j = jnp.where(bland, argmax(elig), j_dantzig)  # Bland: the first eligible column
   col = T[:layout.n_rows, j]
   x = jnp.maximum(rhs(T, layout, theta), 0.0)
   rows = jnp.arange(layout.n_rows)
