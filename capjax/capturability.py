@@ -169,7 +169,7 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
     last = (jnp.arange(w.bases.shape[0]) == w.n_pieces - 1) & step & c1_now & (kinds == _END_BREAK)
     kinds = jnp.where(last, _END_C1, kinds)
   return w._replace(
-      lp=simplex.apply(lp, r, j, do),
+      lp=simplex.apply(lp, r, j, do, after=(beta_n, gamma_n, end)),
       mode=i32(jnp.where(do, mode, jnp.where(step, DUAL, w.mode))),
       alpha=jnp.where(move, alpha1, w.alpha),
       dalpha=jnp.where(move, p.dalpha, w.dalpha),
@@ -200,9 +200,9 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   lo = s.sigma > 0
   bound = jnp.where(pc.done & lp.has_t, beta_n, jnp.where(lo, -ctx.max_alpha, ctx.max_alpha))
   flip = p2_end & lo
-  T = lp.T.at[lay.row_d2].multiply(jnp.where(flip, -1.0, 1.0))
+  row_scale = jnp.where((jnp.arange(lp.T.shape[0]) == lay.row_d2) & flip, -1.0, 1.0).astype(lp.T.dtype)
   do = pc.found & ~p1_end
-  lp2 = simplex.apply(lp._replace(T=T), pc.r, pc.j, do)
+  lp2 = simplex.apply(lp, pc.r, pc.j, do, row_scale, after=beta_n)
   done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo)
   return s._replace(
       lp=lp2,

@@ -144,16 +144,39 @@ def argmax(x) -> jax.Array:
   return _on_cpu(two_pass, lambda x: jnp.argmax(x, axis=-1).astype(jnp.int32))(x)
 
 
-def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True) -> jax.Array:
+def _reads_done(do, after):
+  """``do``, made to depend on every array in ``after`` without changing its value.
+
+  A loop body's other reads of the tableau (the event's ``t`` row, the piece's
+  end) do not feed the pivot, so XLA cannot order them before it and keeps the
+  old tableau alive beside the new one: a copy of the whole carried tableau
+  per iteration (13.5% of the CPU engine's time). ``x == x or x != x`` is True
+  for every float, NaN included, but XLA does not fold it, so the pivot waits
+  for those reads and updates the tableau in place (docs/benchmarks.md, item 11).
+  """
+  for x in jax.tree_util.tree_leaves(after):
+    x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.floating):
+      do = do & jnp.all((x == x) | (x != x))
+  return do
+
+
+def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True, row_scale=None, after=()) -> jax.Array:
   """Gauss-Jordan pivot of the whole tableau on element ``(r, j)`` (a no-op where ``do`` is False).
 
   One fused pass over ``T``: the pivot column and row are read by indexing, and
   ``do`` scales the rank-one update instead of selecting a whole tableau.
+  ``row_scale`` (``(rows,)``, optional) multiplies the rows first, within the
+  same pass, so that pivoting a re-signed tableau needs no copy of it.
+  ``after``: arrays (any pytree) computed from ``T`` that the pivot must wait
+  for, so that it can overwrite ``T`` in place (see ``_reads_done``).
   """
+  if row_scale is not None:
+    T = T * row_scale[:, None]
   col = T[:, j]
   prow = T[r, :]
   p = col[r]
-  ok = jnp.asarray(do) & (p != 0)
+  ok = _reads_done(jnp.asarray(do), after) & (p != 0)
   scale = jnp.where(ok, 1.0 / jnp.where(p == 0, 1.0, p), 0.0)
   er = (jnp.arange(T.shape[0]) == r).astype(T.dtype)
   return T - jnp.outer(col - er, prow * scale)
@@ -334,9 +357,9 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   )
 
 
-def apply(lp: LP, choice_r, choice_j, do) -> LP:
-  """Pivots where ``do`` holds and records the new basic column."""
-  T = pivot(lp.T, choice_r, choice_j, do)
+def apply(lp: LP, choice_r, choice_j, do, row_scale=None, after=()) -> LP:
+  """Pivots where ``do`` holds and records the new basic column (``row_scale``, ``after``: as in :func:`pivot`)."""
+  T = pivot(lp.T, choice_r, choice_j, do, row_scale, after)
   basis = jnp.where(do & (jnp.arange(lp.basis.shape[0]) == choice_r), choice_j, lp.basis).astype(jnp.int32)
   return lp._replace(T=T, basis=basis)
 

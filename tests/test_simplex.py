@@ -89,6 +89,20 @@ def test_pivot_is_gauss_jordan():
   np.testing.assert_array_equal(np.asarray(simplex.pivot(T, 2, 5, False)), np.asarray(T))
 
 
+def test_pivot_row_scale_and_after_change_nothing_but_the_rows():
+  # row_scale pivots the re-signed tableau in the same pass; after only orders the
+  # pivot behind other reads of T, whatever their values (NaN, inf included).
+  rng = np.random.default_rng(1)
+  T = jnp.asarray(rng.normal(size=(8, 12)))
+  s = jnp.asarray([1.0] * 7 + [-1.0])
+  want = np.asarray(simplex.pivot(T * s[:, None], 3, 4))
+  np.testing.assert_array_equal(np.asarray(simplex.pivot(T, 3, 4, True, s)), want)
+  odd = (jnp.nan, jnp.inf, -jnp.inf, jnp.asarray([0.0, 1e308]), jnp.int32(-7))
+  fn = jax.jit(lambda T, do: simplex.pivot(T, 3, 4, do, s, after=odd))
+  np.testing.assert_array_equal(np.asarray(fn(T, True)), want)
+  np.testing.assert_array_equal(np.asarray(fn(T, False)), np.asarray(T * s[:, None]))
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int32, np.bool_])
 def test_argmin_argmax_pick_the_index_numpy_picks(dtype):
   # The engine's choices are two plain reductions instead of jnp.argmin's
