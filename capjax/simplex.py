@@ -153,6 +153,8 @@ def _reads_done(do, after):
   per iteration (13.5% of the CPU engine's time). ``x == x or x != x`` is True
   for every float, NaN included, but XLA does not fold it, so the pivot waits
   for those reads and updates the tableau in place (docs/benchmarks.md, item 11).
+  Only float leaves count: XLA folds an integer compared with itself, so such
+  a leaf could not order anything and is skipped (pass the float it came with).
   """
   for x in jax.tree_util.tree_leaves(after):
     x = jnp.asarray(x)
