@@ -263,6 +263,18 @@ def pivot_tol(v, cand, tol):
   return jnp.maximum(tol, 100.0 * tol * jnp.max(jnp.where(cand, jnp.abs(v), 0.0)))
 
 
+def _pick(cand, dantzig, bland_order, bland):
+  """The first index of the smallest ``dantzig`` key among ``cand``, or of the smallest ``bland_order`` where ``bland``.
+
+  One reduction serves both pivoting rules: the key is chosen per state before
+  it, rather than both indices computed and one selected after (two reductions
+  per choice, of the loop body's few dozen; docs/benchmarks.md, item 12). With
+  no candidate it returns 0, as ``argmin`` of all ``inf`` does.
+  """
+  key = jnp.where(bland, jnp.asarray(bland_order, dantzig.dtype), dantzig)
+  return argmin(jnp.where(cand, key, jnp.inf))
+
+
 def _min_ratio(ratio, cand, magnitude, order, bland, tol):
   """The ratio test: the smallest ``ratio`` among ``cand``, and its index.
 
@@ -273,9 +285,7 @@ def _min_ratio(ratio, cand, magnitude, order, bland, tol):
   ratio = jnp.where(cand, ratio, jnp.inf)
   rmin = jnp.min(ratio)
   ties = cand & (ratio <= rmin + tol)
-  i_dantzig = argmax(jnp.where(ties, magnitude, -1.0))
-  i_bland = argmin(jnp.where(ties, order, jnp.iinfo(jnp.int32).max))
-  return jnp.where(bland, i_bland, i_dantzig).astype(jnp.int32), rmin
+  return _pick(ties, -magnitude, order, bland), rmin
 
 
 def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
@@ -284,8 +294,7 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
   d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
   elig = layout.is_lam() & (d < -tol)
   any_in = jnp.any(elig)
-  j_dantzig = argmin(jnp.where(elig, d, jnp.inf))
-  j = jnp.where(bland, argmax(elig), j_dantzig)  # Bland: the first eligible column
+  j = _pick(elig, d, jnp.arange(d.shape[-1]), bland)  # Bland: the first eligible column
   col = T[:layout.n_rows, j]
   x = jnp.maximum(rhs(T, layout, theta), 0.0)
   rows = jnp.arange(layout.n_rows)
@@ -339,9 +348,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   lead = jnp.where(jnp.abs(x) > tol, x, x1)
   s = jnp.where(art & (lead > 0), -1.0, 1.0).astype(T.dtype)
   score = jnp.where(now_neg | (art & (jnp.abs(x) > tol)), 1.0 + jnp.abs(x), jnp.abs(x1) / (1.0 + jnp.abs(x1)))
-  r_dantzig = argmax(jnp.where(violated, score, -1.0))
-  r_bland = argmin(jnp.where(violated, lp.basis, jnp.iinfo(jnp.int32).max))
-  r = jnp.where(bland, r_bland, r_dantzig)
+  r = _pick(violated, -score, lp.basis, bland)
   any_out = jnp.any(violated)
   row = T[r] * s[r]
   d = jnp.maximum(T[layout.row_d2], 0.0)

@@ -123,3 +123,21 @@ def test_argmin_argmax_pick_the_index_numpy_picks(dtype):
     got = np.asarray(jax.vmap(simplex.argmax)(jnp.asarray(x)))
     np.testing.assert_array_equal(got, np.argmax(x, axis=-1))
     assert got.dtype == np.int32
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_one_reduction_picks_as_either_rule_did(dtype):
+  # _pick replaces "Dantzig's index, Bland's index, select one": the same index
+  # under both rules, on ties, with no candidate and with zero magnitudes (-0.0).
+  rng = np.random.default_rng(2)
+  for trial in range(300):
+    n = int(rng.integers(1, 45))
+    cand = rng.random(n) < (0.0 if trial % 10 == 0 else 0.5)
+    magnitude = np.abs(rng.integers(0, 3, size=n)).astype(dtype)  # many ties, zeros among them
+    order = rng.permutation(100)[:n].astype(np.int32)
+    for bland in (False, True):
+      want = (np.argmin(np.where(cand, order, np.iinfo(np.int32).max)) if bland
+              else np.argmax(np.where(cand, magnitude, -1.0)))
+      got = simplex._pick(jnp.asarray(cand), -jnp.asarray(magnitude), jnp.asarray(order), jnp.asarray(bland))
+      assert int(got) == int(want), (trial, bland)
+      assert got.dtype == jnp.int32
