@@ -309,8 +309,9 @@ def _save_checkpoint(path: Path, fingerprint: str, trial: Trial, lane_state, lan
   arrays = {f"trial_{i}": np.asarray(x) for i, x in enumerate(leaves)}
   arrays.update({f"out_{k}": v for k, v in out.items()})
   tmp = path.with_name(path.name + ".tmp.npz")
-  # Compressed (about 0.75 of the plain size; 53 to 40 KB for 24 trials): a paused run travels to the device, and is committed for the
-  # next session, with its states and the MuJoCo wheels, under the device tool's 64 MiB.
+  # Compressed (about 0.75 of the plain size; 53 to 40 KB for 24 trials): a paused run travels to the
+  # device, and is committed for the next session, with its states and the MuJoCo wheels, under the device
+  # tool's 64 MiB.
   np.savez_compressed(tmp, fingerprint=fingerprint, lane_state=lane_state, lane_variant=lane_variant,
                       pending=np.asarray(list(pending), np.int64).reshape(-1, 2), ran=ran, seconds=seconds, **arrays)
   os.replace(tmp, path)  # never a half-written checkpoint, even if the call is killed while saving
