@@ -129,15 +129,17 @@ def test_argmin_argmax_pick_the_index_numpy_picks(dtype):
 def test_one_reduction_picks_as_either_rule_did(dtype):
   # _pick replaces "Dantzig's index, Bland's index, select one": the same index
   # under both rules, on ties, with no candidate and with zero magnitudes (-0.0).
+  # Vmapped over 75 cases per width: one compilation per width and rule.
   rng = np.random.default_rng(2)
-  for trial in range(300):
-    n = int(rng.integers(1, 45))
-    cand = rng.random(n) < (0.0 if trial % 10 == 0 else 0.5)
-    magnitude = np.abs(rng.integers(0, 3, size=n)).astype(dtype)  # many ties, zeros among them
-    order = rng.permutation(100)[:n].astype(np.int32)
+  for n in (1, 6, 41, 44):
+    cand = rng.random((75, n)) < 0.5
+    cand[::10] = False
+    magnitude = rng.integers(0, 3, size=(75, n)).astype(dtype)  # many ties, zeros among them
+    order = np.stack([rng.permutation(100)[:n] for _ in range(75)]).astype(np.int32)
     for bland in (False, True):
-      want = (np.argmin(np.where(cand, order, np.iinfo(np.int32).max)) if bland
-              else np.argmax(np.where(cand, magnitude, -1.0)))
-      got = simplex._pick(jnp.asarray(cand), -jnp.asarray(magnitude), jnp.asarray(order), jnp.asarray(bland))
-      assert int(got) == int(want), (trial, bland)
+      want = (np.argmin(np.where(cand, order, np.iinfo(np.int32).max), axis=-1) if bland
+              else np.argmax(np.where(cand, magnitude, -1.0), axis=-1))
+      got = jax.vmap(simplex._pick, (0, 0, 0, None))(jnp.asarray(cand), -jnp.asarray(magnitude),
+                                                    jnp.asarray(order), jnp.asarray(bland))
+      np.testing.assert_array_equal(np.asarray(got), want, err_msg=f"n={n}, bland={bland}")
       assert got.dtype == jnp.int32
