@@ -1,0 +1,148 @@
+"""The Pallas kernel of the two-phase primal simplex against ``jax.vmap(simplex.solve)``.
+
+On this CPU the kernel runs in Pallas's interpret mode: the same kernel body,
+evaluated by XLA, so equality here checks the kernel's algorithm (pricing, ratio
+test, ties, Bland, freezing finished lanes, padding); that it also lowers to
+Triton for a GPU is checked without one by lowering for the ``cuda`` platform.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from capjax import scenarios, simplex, simplex_kernel
+from capjax.capturability import walk_lp_data
+from capjax.types import Config
+
+
+@pytest.fixture(scope="module")
+def stances():
+  """400 random stances of 4 contacts, each with its CoM velocity and 3 random directions: 1,600 (state, ``v``).
+
+  One sampling serves every test (compiling the sampler is most of this file's time); the 2-contact LPs are
+  those of the first two contacts (their generators are the wrench matrix's first 32 columns).
+  """
+  st = scenarios.random_multi_contact(jax.random.PRNGKey(7), 400, 4, dtype=jnp.float64)
+  v = jnp.concatenate([st.com_vel[:, None], jax.random.normal(jax.random.PRNGKey(8), (400, 3, 3))], 1)
+  st = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 4, axis=0), st)
+  return st, v.reshape(1600, 3) / jnp.linalg.norm(v.reshape(1600, 3), axis=-1, keepdims=True)
+
+
+def _stance_lps(stances, dtype, n_contacts=4, flywheel=None, n=None):
+  """LP (25) at ``alpha = 0`` of the first ``n`` stances along their directions: ``(W, a, b0)`` in ``dtype``."""
+  st, v = jax.tree_util.tree_map(lambda x: x[:n], stances)
+  g_hat = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), st.com.shape)
+  fly = None if flywheel is None else jnp.full(st.com.shape[:-1], flywheel)
+  W, a, b0, _ = walk_lp_data(st.contacts, st.com, v, g_hat, fly)
+  if flywheel is None:
+    W = W[..., :4 * 4 * n_contacts]
+  return tuple(jnp.asarray(x, dtype) for x in (W, a, b0))
+
+
+def _gaussian_lps(n, seed, dtype):
+  """Random dense LPs: about half of them infeasible, some unbounded (statuses stance LPs rarely reach), and a
+  third near-degenerate (``b0`` a sparse combination of columns, perturbed far below ``tol``), whose ratio
+  tests tie within ``tol`` but not exactly, so the tie-breaking rules decide the walk."""
+  rng = np.random.default_rng(seed)
+  W = rng.normal(size=(n, 6, 12))
+  a = rng.normal(size=(n, 6)) * (rng.random((n, 1)) < 0.8)  # some without t: phase 1 alone decides
+  b0 = rng.normal(size=(n, 6))
+  lam = rng.exponential(size=(n, 12)) * (rng.random((n, 12)) < 0.25)
+  near = np.einsum("nij,nj->ni", W, lam) + rng.normal(size=(n, 6)) * 1e-3 * Config().tol(jnp.dtype(dtype))
+  b0 = np.where(np.arange(n)[:, None] % 3 == 0, near, b0)
+  return tuple(jnp.asarray(x, dtype) for x in (W, a, b0))
+
+
+def _both(W, a, b0, sigma=1.0, block=16, max_steps=None):
+  dt = jnp.dtype(W.dtype)
+  cfg = Config()
+  tol, steps = cfg.tol(dt), max_steps or cfg.max_iterations
+  layout = simplex.Layout(n_lam=W.shape[-1], n_rows=W.shape[-2])
+  lp = jax.vmap(lambda W, a, b0: simplex.init(W, a, b0, jnp.zeros_like(b0), 0.0, sigma, tol))(W, a, b0)
+  ref = jax.jit(jax.vmap(lambda lp: simplex.solve(lp, layout, tol, steps, cfg.bland_after)))(lp)
+  ker = jax.jit(lambda lp: simplex_kernel.solve(lp, layout, tol, steps, cfg.bland_after, block=block))(lp)
+  return ref, ker, layout
+
+
+def _assert_same(ref, ker, layout, same_walks=True):
+  """The kernel's results are the loop's, up to rounding.
+
+  Both evaluate the same operations on the same elements, but XLA may compile them differently (fused
+  multiply-adds, a padded width): in interpret mode on this CPU they agreed bitwise on 6-row tableaux and within
+  a few ulps after the first pivot on the 7-row one, and at a degenerate vertex an ulp can break a tie the other
+  way (another walk to another optimal basis). So: statuses equal on nearly every LP and optimal values to
+  rounding on every LP both solve; with ``same_walks``, also pivot counts on nearly every LP and bases where
+  those are equal.
+  """
+  rs, ks = np.asarray(ref.status), np.asarray(ker.status)
+  rn, kn = np.asarray(ref.n_pivots), np.asarray(ker.n_pivots)
+  assert ker.lp.T.shape == ref.lp.T.shape and ks.shape == rs.shape and ker.lp.basis.shape == ref.lp.basis.shape
+  assert np.mean(ks == rs) >= 0.995, np.mean(ks == rs)
+  assert not same_walks or np.mean(kn == rn) >= 0.98, np.mean(kn == rn)
+  opt = (rs == simplex.OPTIMAL) & (ks == simplex.OPTIMAL)
+  value = lambda s: np.asarray(jax.vmap(lambda lp: simplex.t_value(lp, layout)[0])(s.lp))
+  eps = 1e3 * np.finfo(np.asarray(ref.lp.T).dtype).eps
+  np.testing.assert_allclose(value(ker)[opt], value(ref)[opt], rtol=eps, atol=eps)
+  same_walk = kn == rn
+  assert not same_walks or np.mean(np.all(np.asarray(ker.lp.basis) == np.asarray(ref.lp.basis), axis=1)[same_walk]) >= 0.99
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("n_contacts", [2, 4])
+def test_kernel_equals_loop_on_stances(stances, dtype, n_contacts):
+  ref, ker, layout = _both(*_stance_lps(stances, dtype, n_contacts))
+  _assert_same(ref, ker, layout)
+  assert np.mean(np.asarray(ref.status) == simplex.OPTIMAL) > 0.4  # both outcomes occur, in numbers
+  assert np.asarray(ref.n_pivots).max() > 20  # and long walks occur (Bland's switch, many lanes still running)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_kernel_equals_loop_on_every_status(dtype):
+  W, a, b0 = _gaussian_lps(2000, 1, dtype)
+  ref, ker, layout = _both(W, a, b0, sigma=-1.0, block=8)
+  _assert_same(ref, ker, layout)
+  counts = np.bincount(np.asarray(ref.status), minlength=4)
+  assert counts[simplex.OPTIMAL] > 100 and counts[simplex.INFEASIBLE] > 100 and counts[simplex.UNBOUNDED] > 10
+
+
+def test_kernel_step_cap_and_odd_batch(stances):
+  # A cap that cuts walks short (MAX_STEPS lanes frozen mid-walk) and a batch that is not a multiple of the block.
+  ref, ker, layout = _both(*_stance_lps(stances, jnp.float64, n=203), block=32, max_steps=6)
+  _assert_same(ref, ker, layout)
+  assert np.sum(np.asarray(ref.status) == simplex.MAX_STEPS) > 20
+
+
+def test_kernel_flywheel_rows(stances):
+  # The flywheel's 7-row tableau of 4 contacts (9 x 83, padded to 16 x 128). Its box vertices come in mirror
+  # pairs whose reduced costs tie exactly, and the two programs' roundings break such ties either way (the loop's
+  # first pivot already differs from NumPy's by an ulp on this shape, the kernel's does not): about half the
+  # walks differ, so only statuses and optimal values are compared.
+  W, a, b0 = _stance_lps(stances, jnp.float64, flywheel=0.05, n=203)
+  assert W.shape[1:] == (7, 73)
+  ref, ker, layout = _both(W, a, b0, block=32)
+  _assert_same(ref, ker, layout, same_walks=False)
+  assert np.sum(np.asarray(ref.status) == simplex.OPTIMAL) > 100
+
+
+def test_kernel_rejects_bad_arguments():
+  layout = simplex.Layout(n_lam=12)
+  lp = jax.vmap(lambda W, a, b0: simplex.init(W, a, b0, jnp.zeros_like(b0), 0.0, 1.0, 1e-9))(
+      *_gaussian_lps(4, 0, jnp.float64))
+  with pytest.raises(ValueError, match="power of two"):
+    simplex_kernel.solve(lp, layout, 1e-9, 10, 4, block=12)
+  with pytest.raises(ValueError, match="lp.T must be"):
+    simplex_kernel.solve(lp, simplex.Layout(n_lam=16), 1e-9, 10, 4)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_kernel_lowers_to_triton(dtype):
+  """The kernel lowers for a GPU (Triton) on a machine without one: no op outside what Pallas's Triton backend takes."""
+  pytest.importorskip("jax.experimental.pallas.triton")
+  layout = simplex.Layout(n_lam=32)
+  b = 1000
+  lp = simplex.LP(T=jax.ShapeDtypeStruct((b, 8, layout.n_cols), dtype), basis=jax.ShapeDtypeStruct((b, 6), jnp.int32),
+                  t_row=jax.ShapeDtypeStruct((b,), jnp.int32), has_t=jax.ShapeDtypeStruct((b,), jnp.bool_))
+  f = jax.jit(lambda lp: simplex_kernel.solve(lp, layout, 1e-6, 120, 4, interpret=False))
+  text = f.trace(lp).lower(lowering_platforms=("cuda",)).as_text()
+  assert "__gpu$xla.gpu.triton" in text
