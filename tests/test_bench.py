@@ -134,3 +134,20 @@ def test_unsolved_check_counts_runs_of_consecutive_capped_steps():
   assert uc.capped_summary(capped) == (5, 2, 3, pytest.approx(0.3), pytest.approx(2.0))
   n, runs, longest, median, largest = uc.capped_summary([])
   assert (n, runs, longest) == (0, 0, 0) and np.isnan(median) and np.isnan(largest)
+
+
+def test_bench_lp_kernel_reports_where_the_kernel_differs():
+  # scripts/bench_lp_kernel.py: its agreement line must say DIFFER for any difference in statuses, pivot counts
+  # or bases, and give the tableaux' largest relative difference, or its "=" means nothing.
+  import jax.numpy as jnp
+  from conftest import load_script
+  from capjax import simplex
+  blk = load_script("bench_lp_kernel")
+  T = jnp.ones((3, 8, 41))
+  sol = simplex.Solution(lp=simplex.LP(T=T, basis=jnp.zeros((3, 6), jnp.int32), t_row=jnp.zeros(3, jnp.int32),
+                                       has_t=jnp.ones(3, bool)),
+                         status=jnp.zeros(3, jnp.int32), n_pivots=jnp.ones(3, jnp.int32))
+  assert blk.compare(sol, sol) == "status =, pivots =, basis =, max |dT|/(1+|T|) 0.0e+00"
+  other = sol._replace(status=sol.status.at[1].set(2), n_pivots=sol.n_pivots + 1,
+                       lp=sol.lp._replace(T=T.at[0, 0, 0].set(5.0), basis=sol.lp.basis.at[2, 0].set(3)))
+  assert blk.compare(sol, other) == "status DIFFER, pivots DIFFER, basis DIFFER, max |dT|/(1+|T|) 2.0e+00"
