@@ -68,10 +68,10 @@ def _both(W, a, b0, sigma=1.0, block=16, max_steps=None):
 def _assert_same(ref, ker, layout, same_walks=True):
   """The kernel's results are the loop's, up to rounding.
 
-  Both evaluate the same operations on the same elements, but XLA may compile them differently (fused
-  multiply-adds, a padded width): in interpret mode on this CPU they agreed bitwise on 6-row tableaux and within
-  a few ulps after the first pivot on the 7-row one, and at a degenerate vertex an ulp can break a tie the other
-  way (another walk to another optimal basis). So: statuses equal on nearly every LP and optimal values to
+  Both evaluate the same operations on the same elements, but XLA may compile them with different rounding
+  (fused multiply-adds, vector widths): in interpret mode on the 2-core EPYC they agreed bitwise on 6-row
+  tableaux in blocks of 8 and 16 LPs, and an ulp apart from the first pivot on in blocks of 32 and on the 7-row
+  tableau; at a degenerate vertex an ulp can break a tie the other way (another walk to another optimal basis). So: statuses equal on nearly every LP and optimal values to
   rounding on every LP both solve; with ``same_walks``, also pivot counts on nearly every LP and bases where
   those are equal.
   """
