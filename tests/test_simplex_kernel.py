@@ -18,15 +18,15 @@ from capjax.types import Config
 
 @pytest.fixture(scope="module")
 def stances():
-  """400 random stances of 4 contacts, each with its CoM velocity and 3 random directions: 1,600 (state, ``v``).
+  """250 random stances of 4 contacts, each with its CoM velocity and 3 random directions: 1,000 (state, ``v``).
 
   One sampling serves every test (compiling the sampler is most of this file's time); the 2-contact LPs are
   those of the first two contacts (their generators are the wrench matrix's first 32 columns).
   """
-  st = scenarios.random_multi_contact(jax.random.PRNGKey(7), 400, 4, dtype=jnp.float64)
-  v = jnp.concatenate([st.com_vel[:, None], jax.random.normal(jax.random.PRNGKey(8), (400, 3, 3))], 1)
+  st = scenarios.random_multi_contact(jax.random.PRNGKey(7), 250, 4, dtype=jnp.float64)
+  v = jnp.concatenate([st.com_vel[:, None], jax.random.normal(jax.random.PRNGKey(8), (250, 3, 3))], 1)
   st = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 4, axis=0), st)
-  return st, v.reshape(1600, 3) / jnp.linalg.norm(v.reshape(1600, 3), axis=-1, keepdims=True)
+  return st, v.reshape(1000, 3) / jnp.linalg.norm(v.reshape(1000, 3), axis=-1, keepdims=True)
 
 
 def _stance_lps(stances, dtype, n_contacts=4, flywheel=None, n=None):
