@@ -12,7 +12,8 @@ It is a prototype for a kernel of the engine's walk (issue 7), not part of
 :func:`capjax.capturability`: it solves the non-parametric LPs of
 :func:`simplex.solve` (``theta = 0``), with the same pricing, ratio test,
 tie-breaks, Bland switch and statuses, so its results equal ``simplex.solve``'s
-up to the order of one floating-point sum (the phase-1 infeasibility).
+up to rounding (the phase-1 infeasibility's sum order; fused multiply-adds
+where the compilers differ) and the ties such rounding can flip.
 
 On a GPU it lowers through Triton (``jax.experimental.pallas.triton``), so
 every array in the kernel has power-of-two dimensions: the tableau is padded to
@@ -41,10 +42,9 @@ def _pow2(n: int) -> int:
   return 1 << max(0, (n - 1).bit_length())
 
 
-def _first_argmin(v, iota):
-  """Index of the first minimum of ``v`` along axis 1, ``(S, 1)`` int32 (``simplex.argmin``'s tie rule)."""
-  best = jnp.min(v, axis=1, keepdims=True)
-  return jnp.min(jnp.where(v == best, iota, v.shape[1]), axis=1, keepdims=True)
+def _first_argmin(v):
+  """``simplex.argmin`` of each lane's ``v`` (``(S, N)``), as ``(S, 1)``: its two plain reductions lower to Triton."""
+  return simplex._index_of(v, jnp.min(v, axis=1, keepdims=True))[:, None]
 
 
 def _any(mask):
@@ -83,13 +83,13 @@ def _solve_kernel(T_ref, basis_ref, t_row_ref, has_t_ref, T_out, basis_out, stat
     step, _, T, basis, status, n, degen = c
     act = status == _RUNNING
     bland = degen >= bland_after
-    x = _column(T, layout.col_rhs0) + 0.0 * _column(T, layout.col_rhs1)  # simplex.rhs at theta = 0
+    x = _column(T, layout.col_rhs0)  # simplex.rhs at theta = 0: the b1 column does not count
     art = (basis >= layout.col_art) & (basis < layout.col_art + m)
     phase1 = jnp.sum(jnp.where(art, jnp.abs(x), 0.0), axis=1, keepdims=True) > 10 * tol
     # simplex.primal_choice
     d = jnp.where(phase1, _row(T, layout.row_d1), _row(T, layout.row_d2))
     elig = is_lam & (d < -tol)
-    j = _first_argmin(jnp.where(elig, jnp.where(bland, ci.astype(dt), d), inf), ci)
+    j = _first_argmin(jnp.where(elig, jnp.where(bland, ci.astype(dt), d), inf))
     col = _column(T, j)
     xp = jnp.maximum(x, 0.0)
     ptol = jnp.maximum(tol, 100.0 * tol * jnp.max(jnp.where(not_t, jnp.abs(col), 0.0), axis=1, keepdims=True))
@@ -99,7 +99,7 @@ def _solve_kernel(T_ref, basis_ref, t_row_ref, has_t_ref, T_out, basis_out, stat
     ratio = jnp.where(cand, jnp.where(art_zero_block, 0.0, xp / jnp.where(pos, col, 1.0)), inf)
     rmin = jnp.min(ratio, axis=1, keepdims=True)
     ties = cand & (ratio <= rmin + tol)
-    r = _first_argmin(jnp.where(ties, jnp.where(bland, basis.astype(dt), -jnp.abs(col)), inf), ri)
+    r = _first_argmin(jnp.where(ties, jnp.where(bland, basis.astype(dt), -jnp.abs(col)), inf))
     any_in, any_out = _any(elig), _any(cand)
     done, fail = ~any_in, any_in & ~any_out
     new_status = jnp.where(phase1 & (done | fail), simplex.INFEASIBLE,

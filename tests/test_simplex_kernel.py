@@ -71,9 +71,9 @@ def _assert_same(ref, ker, layout, same_walks=True):
   Both evaluate the same operations on the same elements, but XLA may compile them with different rounding
   (fused multiply-adds, vector widths): in interpret mode on the 2-core EPYC they agreed bitwise on 6-row
   tableaux in blocks of 8 and 16 LPs, and an ulp apart from the first pivot on in blocks of 32 and on the 7-row
-  tableau; at a degenerate vertex an ulp can break a tie the other way (another walk to another optimal basis). So: statuses equal on nearly every LP and optimal values to
-  rounding on every LP both solve; with ``same_walks``, also pivot counts on nearly every LP and bases where
-  those are equal.
+  tableau; at a degenerate vertex an ulp can break a tie the other way (another walk to another optimal
+  basis). So: statuses equal on nearly every LP and optimal values to rounding on every LP both solve; with
+  ``same_walks``, also pivot counts on nearly every LP and bases where those are equal.
   """
   rs, ks = np.asarray(ref.status), np.asarray(ker.status)
   rn, kn = np.asarray(ref.n_pivots), np.asarray(ker.n_pivots)
@@ -84,8 +84,8 @@ def _assert_same(ref, ker, layout, same_walks=True):
   value = lambda s: np.asarray(jax.vmap(lambda lp: simplex.t_value(lp, layout)[0])(s.lp))
   eps = 1e3 * np.finfo(np.asarray(ref.lp.T).dtype).eps
   np.testing.assert_allclose(value(ker)[opt], value(ref)[opt], rtol=eps, atol=eps)
-  same_walk = kn == rn
-  assert not same_walks or np.mean(np.all(np.asarray(ker.lp.basis) == np.asarray(ref.lp.basis), axis=1)[same_walk]) >= 0.99
+  same_bases = np.all(np.asarray(ker.lp.basis) == np.asarray(ref.lp.basis), axis=1)
+  assert not same_walks or np.mean(same_bases[kn == rn]) >= 0.99
 
 
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
