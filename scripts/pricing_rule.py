@@ -1,0 +1,129 @@
+#!/usr/bin/env python
+"""The engine's primal pricing rule, Dantzig's (the engine's) against exact steepest edge: pivots and CPU time.
+
+Steepest edge prices column ``j`` by ``d_j / sqrt(1 + |B^-1 a_j|^2)``; in a dense
+tableau ``B^-1 a_j`` is the column itself, so the rule costs one more reduction
+over the rows per pricing, and in many LPs it saves pivots. This script swaps
+it into :func:`capjax.simplex.primal_choice` (the ratio test, tie-breaks and
+Bland's fallback unchanged) for the measurement only, and reports, on the same
+random states: pivots per state, process CPU time per 10,000 states (warm
+calls, best of 3, the two rules alternated ``--pairs`` times; CPU time, which
+other tenants' steal time does not inflate) and whether the statuses agree;
+and first the pivots of ``simplex.solve`` alone on the LPs (25) at ``alpha = 0``
+of the "one LP" benchmark (``--lps`` random stances of 2 flat feet).
+
+  python scripts/pricing_rule.py --contacts 2 4      # docs/benchmarks.md, item 15
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+
+import capjax  # noqa: E402
+from bench import lp_data  # noqa: E402
+from capjax import scenarios, simplex  # noqa: E402
+
+_DANTZIG = simplex.primal_choice
+
+
+def _steepest_edge_choice(lp, layout, phase1, theta, bland, tol):
+  """:func:`simplex.primal_choice` with the entering column priced by steepest edge."""
+  T = lp.T
+  d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
+  elig = layout.is_lam() & (d < -tol)
+  any_in = jnp.any(elig)
+  key = d / jnp.sqrt(1.0 + jnp.sum(T[:layout.n_rows] ** 2, axis=0))
+  j = simplex._pick(elig, key, jnp.arange(d.shape[-1]), bland)
+  col = T[:layout.n_rows, j]
+  x = jnp.maximum(simplex.rhs(T, layout, theta), 0.0)
+  rows = jnp.arange(layout.n_rows)
+  not_t = ~(lp.has_t & (rows == lp.t_row))
+  art_basic = layout.is_art_index(lp.basis)
+  ptol = simplex.pivot_tol(col, not_t, tol)
+  art_zero_block = art_basic & (x <= tol) & (jnp.abs(col) > ptol)
+  pos = col > ptol
+  cand = not_t & (pos | art_zero_block)
+  ratio = jnp.where(art_zero_block, 0.0, x / jnp.where(pos, col, 1.0))
+  r, rmin = simplex._min_ratio(ratio, cand, jnp.abs(col), lp.basis, bland, tol)
+  any_out = jnp.any(cand)
+  return simplex.Choice(found=any_in & any_out, r=r, j=j, done=~any_in, fail=any_in & ~any_out,
+                        degenerate=rmin <= tol)
+
+
+@contextlib.contextmanager
+def _pricing(rule: str):
+  simplex.primal_choice = _steepest_edge_choice if rule == "steepest" else _DANTZIG
+  try:
+    yield
+  finally:
+    simplex.primal_choice = _DANTZIG
+
+
+def main():
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--contacts", type=int, nargs="+", default=[2, 4])
+  p.add_argument("--pool", type=int, default=2048, help="distinct random states (PRNGKey(5)), tiled to --states")
+  p.add_argument("--states", type=int, default=32768)
+  p.add_argument("--pairs", type=int, default=2)
+  p.add_argument("--lps", type=int, default=10_000, help="LPs (25) for simplex.solve alone (0: skip)")
+  args = p.parse_args()
+  config = capjax.Config(chunk_size=1024, compact=4)
+  print(f"# {jax.devices()[0].device_kind}, os.cpu_count() = {__import__('os').cpu_count()}, jax {jax.__version__}, "
+        f"float64, {args.states} states tiled from {args.pool}, {config.chunk_size=}, {config.compact=}")
+  if args.lps:
+    W, a, b0 = (jnp.asarray(x) for x in lp_data(args.lps, 0))
+    layout, tol = simplex.Layout(W.shape[-1]), config.tol(jnp.float64)
+    lp = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))(W, a, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)
+    for rule in ("dantzig", "steepest"):
+      with _pricing(rule):
+        sol = jax.jit(jax.vmap(lambda l: simplex.solve(l, layout, tol, config.max_iterations, config.bland_after)))(lp)
+      n = np.asarray(sol.n_pivots)
+      print(f"LP (25) alone, {rule}: {n.mean():.2f} / {n.max()} pivots (mean / max) on {n.size} LPs, "
+            f"statuses {np.bincount(np.asarray(sol.status), minlength=4).tolist()} (optimal, infeasible, unbounded, cap)")
+  print("| contacts | rule | pivots mean / max | CPU s per 10,000 states (one per pair) |")
+  print("| --- | --- | --- | --- |")
+  for K in args.contacts:
+    pool = scenarios.random_multi_contact(jax.random.PRNGKey(5), args.pool, K)
+    reps = -(-args.states // args.pool)
+    st = jax.tree_util.tree_map(
+        lambda x: jnp.tile(x, (reps,) + (1,) * (x.ndim - 1))[:args.states] if x.ndim and x.shape[0] == args.pool
+        else x, pool)
+    fns, res = {}, {}
+    for rule in ("dantzig", "steepest"):
+      with _pricing(rule):
+        jax.clear_caches()  # the engine's inner jit would reuse the other rule's trace
+        fns[rule] = jax.jit(lambda s: capjax.capturability(s, config=config)).lower(st).compile()
+      res[rule] = jax.block_until_ready(fns[rule](st))
+    times = {rule: [] for rule in fns}
+    for _ in range(args.pairs):
+      for rule, f in fns.items():
+        best = np.inf
+        for _ in range(3):
+          t0 = time.process_time()
+          jax.block_until_ready(f(st))
+          best = min(best, time.process_time() - t0)
+        times[rule].append(best / args.states * 1e4)
+    for rule in fns:
+      n = np.asarray(res[rule].n_pivots)
+      print(f"| {K} | {rule} | {n.mean():.2f} / {n.max()} | {', '.join(f'{t:.3f}' for t in times[rule])} |")
+    same = np.asarray(res["dantzig"].status) == np.asarray(res["steepest"].status)
+    print(f"| {K} | statuses equal | {same.mean():.2%} of {same.size} | |")
+
+
+if __name__ == "__main__":
+  main()
