@@ -28,6 +28,7 @@ import dataclasses
 import inspect
 import json
 import math
+import os
 import re
 import shlex
 import sys
@@ -47,6 +48,9 @@ from capjax.types import CentroidalState, Contacts, Result, Status
 
 GRAVITY = (0.0, 0.0, -9.81)
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
+
+#: The environment variable that gives ``--compile-cache`` its default (off when unset: see use_compile_cache).
+COMPILE_CACHE_ENV = "CAPJAX_COMPILE_CACHE"
 
 #: The humanoid's scenes (the same names as capjax.mjx.SCENES, which imports mujoco; the CLI
 #: imports it only when the humanoid job runs).
@@ -154,8 +158,32 @@ def build_parser() -> argparse.ArgumentParser:
                       help="skip the two capture-point baseline margins (columns cp_margin_*)")
   common.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
                       help="progress bar on stderr: auto = only when stderr is a terminal (default: auto)")
+  common.add_argument("--compile-cache", default=os.environ.get(COMPILE_CACHE_ENV, "none"), metavar="DIR",
+                      help="keep the compiled programs in DIR (JAX's persistent compilation cache): a later run with "
+                           "the same shapes loads them instead of compiling again; 'none' = off (default: $"
+                           f"{COMPILE_CACHE_ENV}, else none)")
   label.set_defaults(func=_label, dtype="float64")
   return parser
+
+
+def use_compile_cache(directory) -> Optional[Path]:
+  """Points JAX's persistent compilation cache at ``directory`` (``None`` or ``"none"``: leaves it as it is).
+
+  The engine's first call at a batch shape is mostly compilation (10-25 s on
+  a 2-core CPU); with the cache a later process loads the program instead
+  (docs/benchmarks.md, item 16). Off unless asked for: with a cache on, test
+  workers of this project aborted inside XLA:CPU's ``executable.serialize()``
+  three times in one run (jax 0.10.2; README, "Set up and run"). JAX reads the
+  setting at its first compilation, so this must run before anything is compiled.
+
+  Returns:
+    The cache directory in use, or ``None``.
+  """
+  if directory is None or str(directory).lower() == "none":
+    return None
+  path = Path(directory).expanduser()
+  jax.config.update("jax_compilation_cache_dir", str(path))
+  return path
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -164,6 +192,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
   args.argv = argv  # recorded in the outputs
+  if hasattr(args, "compile_cache"):
+    use_compile_cache(args.compile_cache)
   if args.command == "label":
     resolve_label_job(args, parser)
   return args.func(args)

@@ -7,6 +7,9 @@ import jax
 
 # Tests compare against a float64 oracle; float32 runs cast their inputs.
 jax.config.update("jax_enable_x64", True)
+# The CLI's persistent compilation cache stays off in tests (and their subprocesses), whatever the
+# caller's environment says, unless a test names one (see the README on the cache and XLA:CPU aborts).
+os.environ["CAPJAX_COMPILE_CACHE"] = "none"
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -86,6 +87,39 @@ def test_label_matches_direct_call(tmp_path, capsys, dtype):
 def test_label_without_baselines(tmp_path):
   assert cli.main(["label", "--n", "4", "--out", str(tmp_path), "--no-baselines"]) == 0
   assert not any(k.startswith("cp_margin") for k in np.load(tmp_path / "labels.npz"))
+
+
+def test_compile_cache_option(monkeypatch):
+  """``--compile-cache`` defaults to $CAPJAX_COMPILE_CACHE, else off; ``none`` changes nothing."""
+  parse = lambda *a: cli.build_parser().parse_args(["label", "--n", "4", "--out", "o", *a]).compile_cache
+  monkeypatch.setenv(cli.COMPILE_CACHE_ENV, "/somewhere")
+  assert parse() == "/somewhere" and parse("--compile-cache", "d") == "d"
+  monkeypatch.delenv(cli.COMPILE_CACHE_ENV)
+  assert parse() == "none"
+  before = jax.config.jax_compilation_cache_dir
+  assert cli.use_compile_cache("none") is None and cli.use_compile_cache(None) is None
+  assert jax.config.jax_compilation_cache_dir == before
+
+
+@pytest.mark.slow
+def test_compile_cache_is_written_and_reused(tmp_path):
+  """Two fresh processes with one ``--compile-cache``: the first writes it, the second's labels are the same."""
+  cache = tmp_path / "cache"
+  def label(out):
+    cmd = [sys.executable, "-m", "capjax.cli", "label", "--contacts", "3", "--n", "40", "--batch", "32",
+           "--no-baselines", "--out", str(tmp_path / out), "--compile-cache", str(cache)]
+    # Every program cached, however fast it compiled: a second run that compiled anything would add an entry.
+    env = {**os.environ, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return dict(np.load(tmp_path / out / "labels.npz"))
+  first = label("a")
+  entries = sorted(p.name for p in cache.iterdir())
+  assert entries, "nothing was cached"
+  second = label("b")
+  assert sorted(p.name for p in cache.iterdir()) == entries  # the same programs: loaded, not compiled anew
+  for key in RESULT_FIELDS:
+    np.testing.assert_array_equal(first[key], second[key], err_msg=key)
 
 
 @pytest.mark.parametrize("argv", [
