@@ -151,3 +151,27 @@ def test_bench_lp_kernel_reports_where_the_kernel_differs():
   other = sol._replace(status=sol.status.at[1].set(2), n_pivots=sol.n_pivots + 1,
                        lp=sol.lp._replace(T=T.at[0, 0, 0].set(5.0), basis=sol.lp.basis.at[2, 0].set(3)))
   assert blk.compare(sol, other) == "status DIFFER, pivots DIFFER, basis DIFFER, max |dT|/(1+|T|) 2.0e+00"
+
+
+def test_pricing_rule_swaps_in_steepest_edge_and_finds_the_same_optima(lps):
+  """scripts/pricing_rule.py: under its rule simplex.solve reaches Dantzig's optima; the swap is undone after."""
+  import jax
+  import jax.numpy as jnp
+
+  import pricing_rule
+  from capjax import Config, simplex
+
+  W, a, b0 = (jnp.asarray(x) for x in lps)
+  layout, tol = simplex.Layout(W.shape[-1]), Config().tol(jnp.float64)
+  lp = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))(W, a, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)
+  sols = {}
+  for rule in ("dantzig", "steepest"):
+    with pricing_rule._pricing(rule):
+      sols[rule] = jax.vmap(lambda l: simplex.solve(l, layout, tol, 120, 4))(lp)
+  assert simplex.primal_choice is pricing_rule._DANTZIG
+  d, s = sols["dantzig"], sols["steepest"]
+  np.testing.assert_array_equal(d.status, s.status)
+  ok = np.asarray(d.status) == simplex.OPTIMAL
+  assert ok.sum() > 60 and not np.array_equal(d.n_pivots, s.n_pivots)  # another rule, other walks
+  t = lambda sol: np.asarray(jax.vmap(lambda l: simplex.t_value(l, layout)[0])(sol.lp))
+  np.testing.assert_allclose(t(s)[ok], t(d)[ok], rtol=1e-9, atol=1e-9)
