@@ -288,13 +288,20 @@ def _min_ratio(ratio, cand, magnitude, order, bland, tol):
   return _pick(ties, -magnitude, order, bland), rmin
 
 
-def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol) -> Choice:
-  """Primal simplex pricing and ratio test, on phase-1 costs where ``phase1`` holds."""
+def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol, price=None) -> Choice:
+  """Primal simplex pricing and ratio test, on phase-1 costs where ``phase1`` holds.
+
+  ``price``: ``f(T, d) -> key`` ranking the eligible columns, smallest first
+  (``d``: the reduced costs priced); ``None`` is Dantzig's rule, ``key = d``.
+  Bland's rule, when on, overrides it. (``scripts/pricing_rule.py`` measures
+  steepest edge through it: docs/benchmarks.md, item 15.)
+  """
   T = lp.T
   d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
   elig = layout.is_lam() & (d < -tol)
   any_in = jnp.any(elig)
-  j = _pick(elig, d, jnp.arange(d.shape[-1]), bland)  # Bland: the first eligible column
+  key = d if price is None else price(T, d)
+  j = _pick(elig, key, jnp.arange(d.shape[-1]), bland)  # Bland: the first eligible column
   col = T[:layout.n_rows, j]
   x = jnp.maximum(rhs(T, layout, theta), 0.0)
   rows = jnp.arange(layout.n_rows)

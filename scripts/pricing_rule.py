@@ -3,9 +3,9 @@
 
 Steepest edge prices column ``j`` by ``d_j / sqrt(1 + |B^-1 a_j|^2)``; in a dense
 tableau ``B^-1 a_j`` is the column itself, so the rule costs one more reduction
-over the rows per pricing, and in many LPs it saves pivots. This script swaps
-it into :func:`capjax.simplex.primal_choice` (the ratio test, tie-breaks and
-Bland's fallback unchanged) for the measurement only, and reports, on the same
+over the rows per pricing, and in many LPs it saves pivots. This script passes
+it as ``price`` to every :func:`capjax.simplex.primal_choice` of the engine
+(the ratio test, tie-breaks and Bland's fallback unchanged) for the measurement only, and reports, on the same
 random states: pivots per state, process CPU time per 10,000 states (warm
 calls, best of 3, the two rules alternated ``--pairs`` times; CPU time, which
 other tenants' steal time does not inflate) and whether the statuses agree;
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import sys
 import time
 from pathlib import Path
@@ -41,33 +42,14 @@ from capjax import scenarios, simplex  # noqa: E402
 _DANTZIG = simplex.primal_choice
 
 
-def _steepest_edge_choice(lp, layout, phase1, theta, bland, tol):
-  """:func:`simplex.primal_choice` with the entering column priced by steepest edge."""
-  T = lp.T
-  d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
-  elig = layout.is_lam() & (d < -tol)
-  any_in = jnp.any(elig)
-  key = d / jnp.sqrt(1.0 + jnp.sum(T[:layout.n_rows] ** 2, axis=0))
-  j = simplex._pick(elig, key, jnp.arange(d.shape[-1]), bland)
-  col = T[:layout.n_rows, j]
-  x = jnp.maximum(simplex.rhs(T, layout, theta), 0.0)
-  rows = jnp.arange(layout.n_rows)
-  not_t = ~(lp.has_t & (rows == lp.t_row))
-  art_basic = layout.is_art_index(lp.basis)
-  ptol = simplex.pivot_tol(col, not_t, tol)
-  art_zero_block = art_basic & (x <= tol) & (jnp.abs(col) > ptol)
-  pos = col > ptol
-  cand = not_t & (pos | art_zero_block)
-  ratio = jnp.where(art_zero_block, 0.0, x / jnp.where(pos, col, 1.0))
-  r, rmin = simplex._min_ratio(ratio, cand, jnp.abs(col), lp.basis, bland, tol)
-  any_out = jnp.any(cand)
-  return simplex.Choice(found=any_in & any_out, r=r, j=j, done=~any_in, fail=any_in & ~any_out,
-                        degenerate=rmin <= tol)
+def steepest_edge(T, d):
+  """The steepest-edge key of every column: ``d_j / sqrt(1 + |B^-1 a_j|^2)``, the column being ``B^-1 a_j``."""
+  return d / jnp.sqrt(1.0 + jnp.sum(T[:-2] ** 2, axis=0))
 
 
 @contextlib.contextmanager
 def _pricing(rule: str):
-  simplex.primal_choice = _steepest_edge_choice if rule == "steepest" else _DANTZIG
+  simplex.primal_choice = functools.partial(_DANTZIG, price=steepest_edge) if rule == "steepest" else _DANTZIG
   try:
     yield
   finally:
