@@ -36,7 +36,9 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 import capjax  # noqa: E402
+from _common import machine  # noqa: E402
 from bench import lp_data  # noqa: E402
+from gpu_quick import tiled  # noqa: E402
 from capjax import scenarios, simplex  # noqa: E402
 
 _DANTZIG = simplex.primal_choice
@@ -65,8 +67,8 @@ def main():
   p.add_argument("--lps", type=int, default=10_000, help="LPs (25) for simplex.solve alone (0: skip)")
   args = p.parse_args()
   config = capjax.Config(chunk_size=1024, compact=4)
-  print(f"# {jax.devices()[0].device_kind}, os.cpu_count() = {__import__('os').cpu_count()}, jax {jax.__version__}, "
-        f"float64, {args.states} states tiled from {args.pool}, {config.chunk_size=}, {config.compact=}")
+  print(f"# {machine()}; float64, {args.states} states tiled from {args.pool}, {config.chunk_size=}, "
+        f"{config.compact=}")
   if args.lps:
     W, a, b0 = (jnp.asarray(x) for x in lp_data(args.lps, 0))
     layout, tol = simplex.Layout(W.shape[-1]), config.tol(jnp.float64)
@@ -80,16 +82,12 @@ def main():
   print("| contacts | rule | pivots mean / max | CPU s per 10,000 states (one per pair) |")
   print("| --- | --- | --- | --- |")
   for K in args.contacts:
-    pool = scenarios.random_multi_contact(jax.random.PRNGKey(5), args.pool, K)
-    reps = -(-args.states // args.pool)
-    st = jax.tree_util.tree_map(
-        lambda x: jnp.tile(x, (reps,) + (1,) * (x.ndim - 1))[:args.states] if x.ndim and x.shape[0] == args.pool
-        else x, pool)
+    st = tiled(scenarios.random_multi_contact(jax.random.PRNGKey(5), args.pool, K), args.states, jnp.float64)
     fns, res = {}, {}
     for rule in ("dantzig", "steepest"):
       with _pricing(rule):
         jax.clear_caches()  # the engine's inner jit would reuse the other rule's trace
-        fns[rule] = jax.jit(lambda s: capjax.capturability(s, config=config)).lower(st).compile()
+        fns[rule] = jax.jit(lambda s: capjax.capturability(*s, config=config)).lower(st).compile()
       res[rule] = jax.block_until_ready(fns[rule](st))
     times = {rule: [] for rule in fns}
     for _ in range(args.pairs):
