@@ -3,7 +3,9 @@
 A stance is ``n_contacts`` rectangular soles (0.2 x 0.14 m, 4 corner points
 each) placed at random, with the CoM sampled in their bounding box until it is
 in static equilibrium and a random CoM velocity. Sampling is rejection-based
-and runs in rounds of fixed shape, so it compiles once per ``(n, n_contacts)``.
+and runs in rounds of fixed shape. The static-equilibrium check, the costly
+part, runs only on the stances still without a CoM, in chunks of one fixed
+size, so it compiles once per ``n_contacts`` (and dtype) whatever ``n``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from capjax.batching import map_chunked
 from capjax.capturability import capturability
 from capjax.cones import rectangle_contacts
 from capjax.types import CentroidalState, Contacts
@@ -22,6 +25,10 @@ from capjax.types import CentroidalState, Contacts
 HALF_X, HALF_Y = 0.1, 0.07
 MIN_DISTANCE = 0.3
 _MAX_ROUNDS = 500
+#: CoM candidates per call of the static check. One size for every ``n``, since each new
+#: batch shape costs a compilation of the engine (about 30 s on the 2-core CPU) and a
+#: padded chunk of this size about 0.1 s there.
+_STATIC_CHUNK = 4096
 
 
 def _rotation(roll, pitch, yaw):
@@ -102,26 +109,44 @@ def random_multi_contact(key, n: int, n_contacts: int, coplanar: bool = False, m
                     mu=soles.mu.reshape(n, -1), mask=soles.mask.reshape(n, -1), tangents=None)
     pmin = cand.points.min(axis=1) - jnp.array([0.07, 0.07, 0.05], dtype)
     pmax = cand.points.max(axis=1) + jnp.array([0.07, 0.07, 1.5], dtype)
-    rep = jax.tree_util.tree_map(lambda x: jnp.repeat(x, per_slot, axis=0), cand)
+    host = {"points": cand.points, "normals": cand.normals, "mu": cand.mu, "mask": cand.mask}
+    host = {k: np.asarray(v) for k, v in host.items()}
 
     def sample_com(k):
       u = jax.random.uniform(k, (n, per_slot, 3), dtype)
       return pmin[:, None] + u * (pmax - pmin)[:, None]
 
-    def first_static(c):
-      return np.asarray(static_equilibrium(c.reshape(-1, 3), rep)).reshape(n, per_slot)
+    def first_static(c, rows):
+      """``(n,)``: the first static one of the candidates ``c`` ``(n, per_slot, 3)`` of stances ``rows``; -1: none."""
+      first, c = np.full(n, -1), np.asarray(c)
+      # Candidate j is judged only where 0..j-1 were not static (half the work on large batches), until
+      # the candidates left fit in one chunk: then all at once.
+      for j in range(per_slot):
+        if not rows.size:
+          break
+        slots = 1 if rows.size * (per_slot - j) > _STATIC_CHUNK else per_slot - j
+        arrays = {k: np.repeat(v[rows], slots, axis=0) for k, v in host.items()}
+        arrays["com"] = c[rows, j:j + slots].reshape(-1, 3)
+        static = _static_chunked(arrays).reshape(-1, slots)
+        hit = static.any(axis=1)
+        first[rows[hit]] = j + np.argmax(static[hit], axis=1)
+        rows = rows[~hit]
+        if slots > 1:
+          break
+      return first
 
     c_try, ok = None, np.zeros(n, bool)
     for _ in range(4):
       k_com, k = jax.random.split(k_com)
       c = sample_com(k)
-      st = first_static(c) & ~ok[:, None]
-      pick = jnp.asarray(np.argmax(st, axis=1))
-      got = st.any(axis=1)
+      # Only stances still without a CoM are judged: the others' picks are never used.
+      first = first_static(c, np.flatnonzero(~ok & ~done))
+      pick = jnp.asarray(np.maximum(first, 0))
+      got = first >= 0
       c_pick = c[jnp.arange(n), pick]
       c_try = c_pick if c_try is None else jnp.where(jnp.asarray(got)[:, None], c_pick, c_try)
       ok |= got
-      if ok.all():
+      if (ok | done).all():
         break
     new = ok & ~done
     newj = jnp.asarray(new)
@@ -139,6 +164,24 @@ def random_multi_contact(key, n: int, n_contacts: int, coplanar: bool = False, m
     raise RuntimeError(f"could not sample {int((~done).sum())} of {n} stances in {_MAX_ROUNDS} rounds")
   com_vel = jax.random.uniform(key, (n, 3), dtype, -1.0, 1.0)
   return CentroidalState(com=com, com_vel=com_vel, mass=jnp.full((n,), mass, dtype), contacts=contacts)
+
+
+def _static_chunked(arrays: dict) -> np.ndarray:
+  """:func:`static_equilibrium` of flat host arrays (``com``, ``points``, ...; leading dim ``m``).
+
+  Every device call gets exactly ``_STATIC_CHUNK`` candidates (small batches are
+  padded with copies of their last one), so one program serves every ``m``.
+  """
+  m = len(arrays["com"])
+  if m < _STATIC_CHUNK:
+    idx = np.minimum(np.arange(_STATIC_CHUNK), m - 1)
+    arrays = {k: v[idx] for k, v in arrays.items()}
+
+  def judge(com, points, normals, mu, mask):
+    contacts = Contacts(points=points, normals=normals, mu=mu, mask=mask, tangents=None)
+    return {"static": static_equilibrium(com, contacts)}
+
+  return map_chunked(judge, arrays, chunk_size=_STATIC_CHUNK)["static"][:m]
 
 
 def static_equilibrium(com, contacts: Contacts, gravity=(0.0, 0.0, -9.81)) -> jax.Array:

@@ -175,3 +175,22 @@ def test_pricing_rule_swaps_in_steepest_edge_and_finds_the_same_optima(lps):
   assert ok.sum() > 60 and not np.array_equal(d.n_pivots, s.n_pivots)  # another rule, other walks
   t = lambda sol: np.asarray(jax.vmap(lambda l: simplex.t_value(l, layout)[0])(sol.lp))
   np.testing.assert_allclose(t(s)[ok], t(d)[ok], rtol=1e-9, atol=1e-9)
+
+
+def test_bench_sampler_digest_tells_pools_apart():
+  # scripts/bench_sampler.py's digest is how two versions of the sampler are shown to draw the same states:
+  # it must change with any one array entry, by one ulp, and not with copying.
+  import dataclasses
+  import jax
+  import jax.numpy as jnp
+  import capjax
+  from conftest import load_script
+  digest = load_script("bench_sampler").digest
+  pts = np.arange(24.0).reshape(1, 8, 3)
+  c = capjax.Contacts(points=jnp.asarray(pts), normals=jnp.ones((1, 8, 3)), mu=jnp.full((1, 8), 0.5),
+                      mask=jnp.ones((1, 8), bool))
+  st = capjax.CentroidalState(com=jnp.zeros((1, 3)), com_vel=jnp.ones((1, 3)), mass=jnp.ones(1), contacts=c)
+  assert digest(st) == digest(jax.tree_util.tree_map(jnp.array, st))
+  nudged = dataclasses.replace(c, points=jnp.asarray(pts).at[0, 5, 1].set(np.nextafter(pts[0, 5, 1], np.inf)))
+  assert digest(dataclasses.replace(st, contacts=nudged)) != digest(st)
+  assert digest(dataclasses.replace(st, com_vel=-st.com_vel)) != digest(st)

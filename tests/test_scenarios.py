@@ -40,3 +40,15 @@ def test_random_multi_contact(n_contacts, coplanar):
 def test_bad_arguments():
   with pytest.raises(ValueError):
     scenarios.random_multi_contact(jax.random.PRNGKey(0), 0, 2)
+
+
+def test_static_check_compiles_once_per_stance_size():
+  # Each batch shape of the engine costs a compilation (about 30 s on the 2-core CPU), so the sampler's
+  # static check runs in chunks of one size whatever n; a stance size it has seen compiles nothing new.
+  from capjax.capturability import _capturability_batched
+  scenarios.random_multi_contact(jax.random.PRNGKey(1), 3, 2)
+  before = _capturability_batched._cache_size()
+  for n in (1, 10, scenarios._STATIC_CHUNK // 8 + 3):  # the last needs two chunks in its first round
+    st = scenarios.random_multi_contact(jax.random.PRNGKey(n), n, 2)
+    assert st.com.shape == (n, 3)
+  assert _capturability_batched._cache_size() == before
