@@ -22,7 +22,8 @@ from capjax.types import CentroidalState, Config, Contacts, Result
 
 
 def map_chunked(fn: Callable[..., dict], arrays: dict, *, chunk_size: int, progress: bool | Progress = False,
-                on_chunk: Optional[Callable[[int, int, float], None]] = None, label: str = "states") -> dict:
+                on_chunk: Optional[Callable[[int, int, float], None]] = None, label: str = "states",
+                pad_small: bool = False) -> dict:
   """``fn(**arrays)`` over leading-dim chunks of host arrays, as NumPy arrays.
 
   Args:
@@ -35,6 +36,9 @@ def map_chunked(fn: Callable[..., dict], arrays: dict, *, chunk_size: int, progr
       :class:`capjax._progress.Progress` to advance.
     on_chunk: called as ``on_chunk(start, n_real, seconds)`` after each chunk.
     label: the progress bar's title.
+    pad_small: give every call exactly ``chunk_size`` states even when
+      ``N < chunk_size`` (padded the same way), so one compiled ``fn`` serves
+      every ``N``, at the price of the padding.
 
   Returns:
     ``fn``'s outputs for all ``N`` states, in order, padding dropped.
@@ -43,7 +47,7 @@ def map_chunked(fn: Callable[..., dict], arrays: dict, *, chunk_size: int, progr
     raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
   arrays = {k: np.asarray(v) for k, v in arrays.items()}
   n = len(next(iter(arrays.values())))
-  chunk = min(chunk_size, n)
+  chunk = chunk_size if pad_small else min(chunk_size, n)
   bar = Progress(n, label, unit="states") if progress is True else (progress or None)
   out = None
   try:

@@ -172,16 +172,11 @@ def _static_chunked(arrays: dict) -> np.ndarray:
   Every device call gets exactly ``_STATIC_CHUNK`` candidates (small batches are
   padded with copies of their last one), so one program serves every ``m``.
   """
-  m = len(arrays["com"])
-  if m < _STATIC_CHUNK:
-    idx = np.minimum(np.arange(_STATIC_CHUNK), m - 1)
-    arrays = {k: v[idx] for k, v in arrays.items()}
-
   def judge(com, points, normals, mu, mask):
     contacts = Contacts(points=points, normals=normals, mu=mu, mask=mask, tangents=None)
     return {"static": static_equilibrium(com, contacts)}
 
-  return map_chunked(judge, arrays, chunk_size=_STATIC_CHUNK)["static"][:m]
+  return map_chunked(judge, arrays, chunk_size=_STATIC_CHUNK, pad_small=True)["static"]
 
 
 def static_equilibrium(com, contacts: Contacts, gravity=(0.0, 0.0, -9.81)) -> jax.Array:

@@ -48,7 +48,7 @@ def test_static_check_compiles_once_per_stance_size():
   from capjax.capturability import _capturability_batched
   scenarios.random_multi_contact(jax.random.PRNGKey(1), 3, 2)
   before = _capturability_batched._cache_size()
-  for n in (1, 10, scenarios._STATIC_CHUNK // 8 + 3):  # the last needs two chunks in its first round
+  for n in (1, 10, scenarios._STATIC_CHUNK // 8 + 3):  # the last (515 x 8 > one chunk) is judged candidate by candidate
     st = scenarios.random_multi_contact(jax.random.PRNGKey(n), n, 2)
     assert st.com.shape == (n, 3)
   assert _capturability_batched._cache_size() == before
