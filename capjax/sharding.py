@@ -11,7 +11,7 @@ device (rounded up to whole engine chunks), so device memory stays bounded
 however large the batch is.
 
 **Why the split follows the engine's chunks.** The engine judges a flat batch
-in one solve (at most ``config.chunk()`` states: 256 on CPU, 2**20 on
+in one solve (at most ``config.chunk()`` states: 1,024 on CPU, 2**20 on
 accelerators) or in a ``lax.map`` over chunks of that size, and XLA compiles
 each solve for its shape: the same state judged in a 75-state and in a
 256-state solve, or in a chunk solved inside and outside the loop, rounds

@@ -202,8 +202,10 @@ class Config:
       interval [m].
     bland_after: consecutive degenerate pivots after which the pivot rule
       switches from Dantzig's to Bland's (anti-cycling).
-    chunk_size: states per sequential chunk of a large batch. ``None``: 256 on
-      CPU (small chunks keep the loop's data in cache, measured best there) and
+    chunk_size: states per sequential chunk of a large batch. ``None``: 1,024
+      on CPU (the loops' per-iteration overhead spread over enough lanes while
+      their data stays in cache: 1.04-1.33x less CPU time per state than 256 at
+      batches of 1e3-1e5 on the 2-core CPU, ``docs/benchmarks.md`` item 18) and
       2**20 on accelerators (which want wide batches; the cap bounds memory).
     angular_momentum_rate_max: beyond the paper: a bound [N m] on each
       component of the rate of change of the centroidal angular momentum
@@ -256,7 +258,7 @@ class Config:
     """The chunk size in force on the default backend."""
     if self.chunk_size is not None:
       return self.chunk_size
-    return 256 if jax.default_backend() == "cpu" else 1 << 20
+    return 1024 if jax.default_backend() == "cpu" else 1 << 20
 
   def tol(self, dtype: Any) -> float:
     if self.feasibility_tol is not None:

@@ -82,7 +82,9 @@ def test_agrees_with_reference(random_case, dtype, min_agree):
     same = agree & ((res.status == status_ref) | c33)
     assert same.mean() >= min_agree, collections.Counter(zip(status_ref[~same].tolist(), res.status[~same].tolist()))
     fin = same & ~c33 & np.isfinite(ref["margin"])
-    err = np.abs(res.margin - ref["margin"]) / np.maximum(np.abs(ref["margin"]), 1e-3)
+    # The reference's margin is inf where the deceleration is unbounded: left out.
+    ref_margin = np.where(fin, ref["margin"], 0.0)
+    err = np.abs(res.margin - ref_margin) / np.maximum(np.abs(ref_margin), 1e-3)
     worst = np.argsort(-np.where(fin, err, 0))[:5]
     assert np.all(err[fin] <= 1e-6), [(int(i), res.margin[i], ref["margin"][i]) for i in worst]
     unb = same & (status_ref == Status.UNBOUNDED_DECELERATION)

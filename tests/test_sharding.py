@@ -66,8 +66,7 @@ import io
 
 from capjax._progress import Progress
 
-# 250 random stances x 8 velocities = 2000 states. The sampler judges 8 CoMs per stance, 2000
-# states with the default config: the reference call below reuses that compilation.
+# 250 random stances x 8 velocities = 2000 states.
 st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(3), 250, n_contacts=3)
 rep = lambda x: np.repeat(np.asarray(x), 8, axis=0)
 com, contacts = rep(st.com), jax.tree_util.tree_map(rep, st.contacts)
@@ -75,7 +74,8 @@ vel = np.asarray(jax.random.uniform(jax.random.PRNGKey(4), (2000, 3), minval=-1.
 ref = capjax.capturability(com, vel, contacts)
 tick("sampled, reference")
 
-# (a) the default: 8 engine chunks of 256 (the last one 208 states and padding), 2 per device
+# (a) the default: 2 engine chunks of 1,024 (the second 976 states and padding); each device gets 2,
+# so the call runs 8 chunks, 6 of them copies of the last state
 before = compiled()
 res = capjax.label_sharded(com, vel, contacts)
 same(res, ref, "default")
