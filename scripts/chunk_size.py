@@ -44,6 +44,10 @@ from _common import machine  # noqa: E402
 from gpu_quick import tiled  # noqa: E402
 from capjax import scenarios  # noqa: E402
 
+#: Fields compared across chunk sizes, (exactly, within 1e-9), per timed function.
+_COMPARED = {"capturability": (("status", "capturable"), ("margin",)),
+             "support_polygon": (("status", "count"), ("vertices",))}
+
 
 def main(argv=None):
   ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -54,7 +58,7 @@ def main(argv=None):
   ap.add_argument("--rounds", type=int, default=3, help="warm calls of each chunk size, alternated")
   ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
   ap.add_argument("--seed", type=int, default=0)
-  ap.add_argument("--function", default="capturability", choices=["capturability", "support_polygon"])
+  ap.add_argument("--function", default="capturability", choices=sorted(_COMPARED))
   args = ap.parse_args(argv)
   print(f"machine: {machine()}; {args.function}, {args.dtype}; pool {args.pool}; rounds {args.rounds}", flush=True)
   print("| contacts | batch | chunk | first call [s] | CPU s per 10,000 (best) | states/s best / median |")
@@ -64,12 +68,9 @@ def main(argv=None):
     pool = scenarios.random_multi_contact(key, args.pool, n_contacts=k)
     for n in args.batches:
       com, vel, contacts, mass = tiled(pool, n, args.dtype)
-      if args.function == "capturability":
-        fns = {c: lambda c=c: capjax.capturability(com, vel, contacts, mass, config=capjax.Config(chunk_size=c))
-               for c in args.chunks}
-      else:
-        fns = {c: lambda c=c: capjax.baselines.support_polygon(contacts, config=capjax.Config(chunk_size=c))
-               for c in args.chunks}
+      call = {"capturability": lambda cfg: capjax.capturability(com, vel, contacts, mass, config=cfg),
+              "support_polygon": lambda cfg: capjax.baselines.support_polygon(contacts, config=cfg)}[args.function]
+      fns = {c: lambda c=c: call(capjax.Config(chunk_size=c)) for c in args.chunks}
       first, results, cpu, wall = {}, {}, {c: [] for c in args.chunks}, {c: [] for c in args.chunks}
       for c, fn in fns.items():
         t = time.perf_counter()
@@ -84,12 +85,9 @@ def main(argv=None):
       base = results[args.chunks[0]]
       for c in args.chunks:
         r = results[c]
-        if args.function == "capturability":
-          same = (np.array_equal(r.status, base.status) and np.array_equal(r.capturable, base.capturable)
-                  and np.allclose(r.margin, base.margin, rtol=1e-9, atol=1e-9))
-        else:
-          same = (np.array_equal(r.status, base.status) and np.array_equal(r.count, base.count)
-                  and np.allclose(r.vertices, base.vertices, rtol=1e-9, atol=1e-9))
+        exact, close = _COMPARED[args.function]
+        same = (all(np.array_equal(getattr(r, f), getattr(base, f)) for f in exact)
+                and all(np.allclose(getattr(r, f), getattr(base, f), rtol=1e-9, atol=1e-9) for f in close))
         print(f"| {k} | {n:,} | {c:,} | {first[c]:.1f} | {min(cpu[c]) / n * 1e4:.3f} | "
               f"{n / min(wall[c]):,.0f} / {n / statistics.median(wall[c]):,.0f} |"
               + ("" if same else f" DIFFERS from chunk {args.chunks[0]}"), flush=True)
