@@ -411,6 +411,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
   B = com.shape[0]
   zero = jnp.zeros(B, dt)
+  i0 = jnp.zeros(B, jnp.int32)
 
   # Stage 1: Algorithm 1.
   walk_on = ~invalid & ~zero_vel
@@ -425,7 +426,6 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   def static_stage(_):
     a_static = jnp.where(zero_vel[:, None], 0.0, -b1)
     lp = init(W_static, a_static, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)
-    i0 = jnp.zeros(B, jnp.int32)
     s = _Static(lp=lp, mode=i0 + PRIMAL1, sigma=jnp.ones(B, dt), s_min=zero, s_max=zero,
                 feasible=jnp.zeros(B, bool), done=~need_static, degen=i0, n_pivots=i0, n_iter=i0,
                 basis_min=lp.basis, t_row_min=lp.t_row)
@@ -473,7 +473,8 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   rev_in = (contacts, com + r_alpha[:, None] * v, -v, alpha_zv - st.s_max, alpha_zv - st.s_min, r_time, g_hat,
             g_norm_d, flywheel)
   rev_fn = lambda x, alive: _reversals(*x[:6], alive, *x[6:], ctx, cap, P, config.max_reversals)
-  rev = _on_few(c33, rev_fn, rev_in, jax.eval_shape(rev_fn, rev_in, c33))
+  rev = _on_few(c33, rev_fn, rev_in, _Reversal(code=i0, margin=zero, com=jnp.zeros_like(com),
+                                               com_vel=jnp.zeros_like(com), time=zero, n_pivots=i0, n_pieces=i0))
 
   # Verdicts.
   S = Status
@@ -546,15 +547,17 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   )
 
 
-def _on_few(mask, fn, inputs, out_shape, size=None):
+def _on_few(mask, fn, inputs, empty, size=None):
   """``fn(inputs, alive)`` for the states where ``mask`` holds, run on compact sub-batches.
 
   Rare stages (C3.3 restarts) would otherwise run a whole loop over every lane
   of a chunk for the sake of one or two. The states in ``mask`` are gathered,
   in order, into groups of ``size``; ``fn`` runs on each group that holds any
   (a ``scan`` over the groups, each step a ``lax.cond``), and its per-state
-  outputs are scattered back; states outside ``mask`` get zeros.
-  ``out_shape`` is ``fn``'s output structure (``jax.eval_shape``).
+  outputs are scattered back; states outside ``mask`` keep their entry of
+  ``empty``, a whole batch's output of ``fn``'s structure (built by the caller:
+  ``jax.eval_shape(fn, ...)`` would trace ``fn``'s loops a second time,
+  docs/benchmarks.md item 19).
 
   One ``fn`` serves every count of such states, so its loops are compiled
   once (a second branch for the whole batch would double this stage's share
@@ -566,7 +569,6 @@ def _on_few(mask, fn, inputs, out_shape, size=None):
   if size >= B:
     return fn(inputs, mask)
   n_groups = -(-B // size)
-  zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), out_shape)
   # The states of mask first (in order), then B: padding, dropped by the scatter.
   order = jnp.nonzero(mask, size=n_groups * size, fill_value=B)[0]
   count = jnp.sum(mask)
@@ -580,7 +582,7 @@ def _on_few(mask, fn, inputs, out_shape, size=None):
 
     return jax.lax.cond(g * size < count, run, lambda out: out, out), None
 
-  out, _ = jax.lax.scan(group, zeros, jnp.arange(n_groups))
+  out, _ = jax.lax.scan(group, empty, jnp.arange(n_groups))
   return out
 
 
@@ -747,16 +749,21 @@ def _invalid(com, com_vel, contacts: Contacts, gravity):
   pts_ok = fin(contacts.points) & fin(contacts.normals) & jnp.isfinite(contacts.mu)
   pts_ok = pts_ok & (jnp.sum(contacts.normals * contacts.normals, axis=-1) > 1e-18)
   bad = bad | jnp.any(active & ~pts_ok, axis=-1) | jnp.any(active & (contacts.mu <= 0), axis=-1)
-  bad = bad | ~jnp.any(active, axis=-1) | ~jnp.all(jnp.isfinite(gravity))
+  # Per state: one state's bad gravity must not mark the whole batch invalid, and a zero
+  # gravity (g_hat = 0 / 0) must be a status, not NaN pivots and a made-up label.
+  g_ok = fin(gravity) & (jnp.sum(gravity * gravity, axis=-1) > 1e-18)
+  bad = bad | ~jnp.any(active, axis=-1) | ~g_ok
   clean = lambda x: jnp.where(jnp.isfinite(x), x, 0.0)
   contacts = Contacts(points=clean(contacts.points), normals=clean(contacts.normals), mu=clean(contacts.mu),
                       mask=contacts.mask, tangents=None if contacts.tangents is None else clean(contacts.tangents))
-  return bad, clean(com), clean(com_vel), contacts
+  # A stand-in keeps the invalid states' arithmetic (and its derivatives) finite.
+  gravity = jnp.where(g_ok[:, None], gravity, jnp.array([0.0, 0.0, -1.0], gravity.dtype))
+  return bad, clean(com), clean(com_vel), contacts, gravity
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
 def _capturability_flat(com, com_vel, contacts, gravity, mass, config):
-  invalid, com, com_vel, contacts = _invalid(com, com_vel, contacts, gravity)
+  invalid, com, com_vel, contacts, gravity = _invalid(com, com_vel, contacts, gravity)
   # The verdict does not depend on the mass, but a non-positive one is a bug upstream.
   invalid = invalid | ~(jnp.isfinite(mass) & (mass > 0))
   mass = jnp.where(invalid, 1.0, mass)  # the flywheel's bound divides by it
@@ -771,7 +778,7 @@ def _concrete(x) -> bool:
   return not isinstance(x, jax.core.Tracer)
 
 
-def _check_values(contacts: Contacts, mass) -> None:
+def _check_values(contacts: Contacts, mass, gravity=None) -> None:
   """Errors for values that can only be a caller's mistake (where values are concrete).
 
   Non-finite numbers are not errors here: inside a pipeline they are data, and
@@ -793,6 +800,11 @@ def _check_values(contacts: Contacts, mass) -> None:
       raise ValueError("contacts.normals has zero-length normals on active contacts "
                        f"(first at index {tuple(int(i) for i in np.argwhere(active & (n < 1e-9))[0])}); "
                        "normals are normalized by capjax but must not vanish")
+  if gravity is not None and _concrete(gravity) and np.shape(gravity)[-1:] == (3,):  # shapes: checked later
+    g = np.linalg.norm(np.asarray(gravity, float), axis=-1)
+    if np.any(np.isfinite(g) & (g < 1e-9)):
+      raise ValueError("gravity must not vanish (the algorithm decelerates against it); got a zero vector"
+                       + (f" at batch index {tuple(int(i) for i in np.argwhere(g < 1e-9)[0])}" if g.ndim else ""))
 
 
 def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None, gravity=(0.0, 0.0, -9.81), *,
@@ -837,7 +849,7 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   dt = _dtype(com)
   if not jnp.issubdtype(dt, jnp.floating):
     dt = jnp.dtype(jnp.result_type(float))
-  _check_values(contacts, mass)
+  _check_values(contacts, mass, gravity)
   for name, x in (("com", com), ("com_vel", com_vel), ("gravity", gravity)):
     if np.ndim(x) < 1 or np.shape(x)[-1] != 3:
       raise ValueError(f"{name} must have shape (..., 3), got {np.shape(x)}")

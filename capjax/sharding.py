@@ -202,7 +202,7 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
   shapes = jax.eval_shape(lambda a: capturability(a["com"], a["com_vel"], a["contacts"], a["mass"], a["gravity"],
                                                   config=config), spec)
-  _check_values(args["contacts"], args["mass"])
+  _check_values(args["contacts"], args["mass"], args["gravity"])
   batch = shapes.margin.shape
   n = math.prod(batch)
   # Broadcast views; reshape copies only an input broadcast along some of several batch dims.

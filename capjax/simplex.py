@@ -114,7 +114,7 @@ def _index_of(x, best):
 
 
 def _on_cpu(two_pass, one_pass):
-  """``two_pass`` on the CPU, ``one_pass`` elsewhere (the choice is made when the program is lowered).
+  """``two_pass`` where the default backend is the CPU, ``one_pass`` elsewhere (chosen when traced).
 
   ``jnp.argmin`` lowers to one reduction over (value, index) pairs, which XLA's
   CPU backend runs several times slower than a plain ``min`` (on a 1,024 x 41
@@ -122,9 +122,14 @@ def _on_cpu(two_pass, one_pass):
   the value and a second ``min`` over the indices where it is attained give
   the same index (the first, on ties) in less time, and made the engine
   1.2-1.8x faster there (docs/benchmarks.md, item 10). The GPU keeps the
-  program its numbers were measured with.
+  program its numbers were measured with. Both return the same index, so the
+  choice is speed only: it follows ``jax.default_backend()`` when the engine
+  is traced, not ``lax.platform_dependent`` at lowering, which traced both
+  branches of each of the engine's 60-70 choices (0.4-0.9 s of each
+  compilation's tracing on the 2-core EPYC, docs/benchmarks.md item 19); a
+  program placed on a non-default backend gets the other, equally correct, branch.
   """
-  return lambda x: jax.lax.platform_dependent(x, cpu=two_pass, default=one_pass)
+  return two_pass if jax.default_backend() == "cpu" else one_pass
 
 
 def argmin(x) -> jax.Array:

@@ -63,8 +63,8 @@ class Status(enum.IntEnum):
   #: The pivot or step cap of ``Config`` was reached before a verdict. Not
   #: capturable (the label is unknown); outputs are finite.
   MAX_ITERATIONS = 10
-  #: The input was not finite, had mu <= 0, a zero normal, mass <= 0 or no
-  #: active contact.
+  #: The input was not finite, had mu <= 0, a zero normal, mass <= 0, a zero
+  #: gravity or no active contact.
   INVALID_INPUT = 11
   #: C3.3 settled: from the stop beyond the static interval, the restart with
   #: the velocity reversed (every feasible acceleration there points back)

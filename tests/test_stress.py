@@ -40,6 +40,34 @@ def test_garbage_at_batch_1e5_stays_finite():
   print(dict(zip(*np.unique(st, return_counts=True))))
 
 
+def test_bad_gravity_marks_only_its_own_state():
+  # Per-state gravity: a NaN or zero vector in one state is that state's INVALID_INPUT (it once
+  # marked the whole batch; a zero vector gave NaN pivots and a made-up C1); the others keep the
+  # verdicts of an all-good batch, and nothing, derivatives included, is NaN.
+  st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(1), 6, 2)
+  g = np.tile([0.0, 0.0, -9.81], (6, 1))
+  g[1] = np.nan
+  g[4] = 0.0
+  f = jax.jit(lambda com, g: capjax.capturability(com, st.com_vel, st.contacts, st.mass, gravity=g))
+  good = f(st.com, np.tile([0.0, 0.0, -9.81], (6, 1)))
+  res = f(st.com, g)
+  status = np.asarray(res.status)
+  assert status[1] == status[4] == Status.INVALID_INPUT
+  keep = [0, 2, 3, 5]
+  assert not np.any(np.asarray(good.status)[keep] == Status.INVALID_INPUT)
+  for x, y in zip(jax.tree_util.tree_leaves(good), jax.tree_util.tree_leaves(res)):
+    np.testing.assert_array_equal(np.asarray(x)[keep], np.asarray(y)[keep])
+  for leaf in jax.tree_util.tree_leaves(res):
+    assert np.all(np.isfinite(np.asarray(leaf)))
+  grad = jax.grad(lambda com: jnp.sum(f(com, g).margin))(st.com)
+  assert np.all(np.isfinite(np.asarray(grad))) and np.all(np.asarray(grad)[[1, 4]] == 0.0)
+  # Where the values are concrete, a zero gravity is the caller's mistake: an error at the boundary.
+  with pytest.raises(ValueError, match="gravity must not vanish"):
+    capjax.capturability(st.com, st.com_vel, st.contacts, st.mass, gravity=g)
+  with pytest.raises(ValueError, match="gravity must not vanish"):
+    capjax.capturability(st, gravity=(0.0, 0.0, 0.0))
+
+
 def test_chunked_equals_one_call_and_keeps_order(testdata):
   s = "s4"
   d = {k[len(s) + 1:]: v for k, v in testdata.items() if k.startswith(s + "_")}

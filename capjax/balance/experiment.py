@@ -12,6 +12,7 @@ margin 0 follow, with the spread of AUCs over independent sub-samples
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -54,9 +55,9 @@ def predict(com, com_vel, points, normals, mu: float, mass: float, gravity, batc
   res = capjax.capturability(com, com_vel, contacts, mass=mass, gravity=g)
   out = {"capjax": np.asarray(res.margin), "capjax_status": np.asarray(res.status)}
   for region in ("convex_hull", "support_polygon"):
-    fn = jax.jit(lambda c, v, k: capjax.capture_point_margin(c, v, k, region=region, gravity=g))
-    out["cp_" + region] = np.concatenate([np.asarray(fn(com[i:i + batch], com_vel[i:i + batch],
-                                                         jax.tree_util.tree_map(lambda x: x[i:i + batch], contacts)))
+    out["cp_" + region] = np.concatenate([np.asarray(_cp_margin(com[i:i + batch], com_vel[i:i + batch],
+                                                                jax.tree_util.tree_map(lambda x: x[i:i + batch],
+                                                                                       contacts), g, region))
                                           for i in range(0, com.shape[0], batch)])
   return out
 
@@ -77,6 +78,20 @@ class SettingResult:
   device: str
 
 
+# Module-level jits: a second call with the same shapes (a resumed run, a notebook) compiles nothing.
+_cp_margin = jax.jit(lambda c, v, k, g, region: capjax.capture_point_margin(c, v, k, region=region, gravity=g),
+                     static_argnames=("region",))
+
+
+@functools.lru_cache(maxsize=8)
+def _program(scene: str, settings: sim.Settings) -> sim.Program:
+  # The trial program of a scene, built once per process: its compilations (minutes on a CPU) serve
+  # every later run_setting of that scene and settings, a resumed one included.
+  from capjax.mjx.scenes import load_scene
+  model = load_scene(scene)
+  return sim.make_program(model, robot_for(model, scene), settings)
+
+
 def run_setting(setting: str, states, sim_settings: sim.Settings = sim.Settings(),
                 variants: Sequence[ctl.Variant] = ctl.VARIANTS, progress=None, slots=None, checkpoint=None,
                 pause_after=None) -> SettingResult:
@@ -93,7 +108,8 @@ def run_setting(setting: str, states, sim_settings: sim.Settings = sim.Settings(
   margins = predict(states.com, states.com_vel, states.points, states.normals, robot.mu, robot.mass, robot.gravity)
   t1 = time.perf_counter()
   gt = sim.best_of_variants(model, robot, np.asarray(states.qpos), np.asarray(states.qvel), variants, sim_settings,
-                            progress=progress, slots=slots, checkpoint=checkpoint, pause_after=pause_after)
+                            progress=progress, slots=slots, checkpoint=checkpoint, pause_after=pause_after,
+                            program=_program(scene, sim_settings))
   t2 = time.perf_counter()
   runs = []
   for idx, r in gt.per_variant:
