@@ -747,11 +747,12 @@ def _invalid(com, com_vel, contacts: Contacts, gravity):
   bad = ~(fin(com) & fin(com_vel))
   active = contacts.mask
   pts_ok = fin(contacts.points) & fin(contacts.normals) & jnp.isfinite(contacts.mu)
-  pts_ok = pts_ok & (jnp.sum(contacts.normals * contacts.normals, axis=-1) > 1e-18)
+  nonzero = lambda x: jnp.sum(x * x, axis=-1) > 1e-18
+  pts_ok = pts_ok & nonzero(contacts.normals)
   bad = bad | jnp.any(active & ~pts_ok, axis=-1) | jnp.any(active & (contacts.mu <= 0), axis=-1)
   # Per state: one state's bad gravity must not mark the whole batch invalid, and a zero
   # gravity (g_hat = 0 / 0) must be a status, not NaN pivots and a made-up label.
-  g_ok = fin(gravity) & (jnp.sum(gravity * gravity, axis=-1) > 1e-18)
+  g_ok = fin(gravity) & nonzero(gravity)
   bad = bad | ~jnp.any(active, axis=-1) | ~g_ok
   clean = lambda x: jnp.where(jnp.isfinite(x), x, 0.0)
   contacts = Contacts(points=clean(contacts.points), normals=clean(contacts.normals), mu=clean(contacts.mu),

@@ -42,19 +42,18 @@ def first_call(args, config: capjax.Config, lower_only: bool = False) -> dict:
   """Wall and CPU seconds of tracing + lowering, compiling and one run, with JAX's caches cleared first."""
   jax.clear_caches()
   fn = jax.jit(lambda c, v, k, m: capjax.capturability(c, v, k, m, config=config))
-  out = {}
   w0, c0 = time.perf_counter(), time.process_time()
   lowered = fn.lower(*args)
   w1, c1 = time.perf_counter(), time.process_time()
+  out = dict(lower_wall=w1 - w0, lower_cpu=c1 - c0)
   if lower_only:
-    return dict(lower_wall=w1 - w0, lower_cpu=c1 - c0)
+    return out
   compiled = lowered.compile()
   w2, c2 = time.perf_counter(), time.process_time()
   jax.block_until_ready(compiled(*args))
-  w3, c3 = time.perf_counter(), time.process_time()
-  out.update(lower_wall=w1 - w0, lower_cpu=c1 - c0, compile_wall=w2 - w1, compile_cpu=c2 - c1, run_wall=w3 - w2,
-             loops=compiled.as_text().count(" while("))
-  return out
+  w3 = time.perf_counter()
+  return dict(out, compile_wall=w2 - w1, compile_cpu=c2 - c1, run_wall=w3 - w2,
+              loops=compiled.as_text().count(" while("))
 
 
 def revision(path: Path) -> str:

@@ -43,6 +43,11 @@ def robot_for(model: mujoco.MjModel, scene: str) -> ctl.Robot:
   return ctl.make_robot(model, cm.body, cm.local, cm.normal, cm.mu)
 
 
+# A module-level jit: a second call with the same shapes (a resumed run, a notebook) compiles nothing.
+_cp_margin = jax.jit(lambda c, v, k, g, region: capjax.capture_point_margin(c, v, k, region=region, gravity=g),
+                     static_argnames=("region",))
+
+
 def predict(com, com_vel, points, normals, mu: float, mass: float, gravity, batch: int = 4096) -> Dict[str, np.ndarray]:
   """The three margins of every state: ``(n,)`` arrays keyed by :data:`PREDICTORS`.
 
@@ -76,11 +81,6 @@ class SettingResult:
   seconds_predict: float
   seconds_controller: float
   device: str
-
-
-# Module-level jits: a second call with the same shapes (a resumed run, a notebook) compiles nothing.
-_cp_margin = jax.jit(lambda c, v, k, g, region: capjax.capture_point_margin(c, v, k, region=region, gravity=g),
-                     static_argnames=("region",))
 
 
 @functools.lru_cache(maxsize=8)
