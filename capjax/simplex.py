@@ -125,9 +125,8 @@ def _on_cpu(two_pass, one_pass):
   program its numbers were measured with. Both return the same index, so the
   choice is speed only: it follows ``jax.default_backend()`` when the engine
   is traced, not ``lax.platform_dependent`` at lowering, which traced both
-  branches of each of the engine's 60-70 choices (0.4-0.9 s of each
-  compilation's tracing on the 2-core EPYC, docs/benchmarks.md item 19); a
-  program placed on a non-default backend gets the other, equally correct, branch.
+  branches of each of the engine's 60-70 choices (docs/benchmarks.md item 19);
+  a program placed on a non-default backend gets the other, equally correct, branch.
   """
   return two_pass if jax.default_backend() == "cpu" else one_pass
 
