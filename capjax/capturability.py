@@ -769,7 +769,7 @@ def _capturability_flat(com, com_vel, contacts, gravity, mass, config):
   invalid = invalid | ~(jnp.isfinite(mass) & (mass > 0))
   mass = jnp.where(invalid, 1.0, mass)  # the flywheel's bound divides by it
   gravity = jnp.where(jnp.isfinite(gravity), gravity, jnp.array([0.0, 0.0, -9.81], gravity.dtype))
-  n, chunk = com.shape[0], config.chunk()
+  n, chunk = com.shape[0], config.chunk(com.dtype, contacts.points.shape[-2])
   solve = functools.partial(_solve_batch, config=config, compact=config.compact_sizes(min(n, chunk), n))
   args = (com, com_vel, contacts, gravity, mass, invalid)
   return map_chunks(solve, args, chunk)
@@ -808,23 +808,13 @@ def _check_values(contacts: Contacts, mass, gravity=None) -> None:
                        + (f" at batch index {tuple(int(i) for i in np.argwhere(g < 1e-9)[0])}" if g.ndim else ""))
 
 
-def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None, gravity=(0.0, 0.0, -9.81), *,
-                  config: Config = Config()) -> Result:
-  """Zero-step capturability of a batch of point-mass states (Del Prete et al. 2018).
+def _checked(com, com_vel, contacts: Optional[Contacts], mass, gravity, config: Config):
+  """:func:`capturability`'s argument checks and casts, on shapes and dtypes (and concrete values).
 
-  Args:
-    com: ``(..., 3)`` CoM positions [m], or a :class:`CentroidalState` (then
-      ``com_vel``, ``contacts`` and ``mass`` come from it).
-    com_vel: ``(..., 3)`` CoM velocities [m/s].
-    contacts: :class:`Contacts` with leading dims ``...`` (or broadcastable).
-    mass: ``(...)`` total mass [kg]; the verdict does not depend on it, except
-      with ``Config.angular_momentum_rate_max`` (then it is required).
-    gravity: ``(3,)`` or ``(..., 3)`` gravity acceleration [m/s^2].
-    config: static engine settings.
-
-  Returns:
-    A :class:`Result` with leading dims ``...``. Works under ``jax.jit`` and
-    ``jax.vmap``, in float32 and float64.
+  Returns ``((com, com_vel, contacts, gravity, mass), batch, dtype)``: the
+  arguments of :func:`_capturability_batched`, the broadcast batch shape and
+  the program's float dtype. Traces nothing, so :func:`capjax.label_sharded`
+  gets the same errors and batch shape without tracing the engine.
   """
   if isinstance(com, CentroidalState):
     state = com
@@ -876,8 +866,29 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
                       mu=_array(contacts.mu, dt), mask=_array(contacts.mask, bool),
                       tangents=None if contacts.tangents is None else _array(contacts.tangents, dt))
   mass = np.ones((), dt) if mass is None else _array(mass, dt)
-  return _capturability_batched(_array(com, dt), _array(com_vel, dt), contacts, _array(gravity, dt), mass,
-                                batch=tuple(batch), config=config, dtype=dt)
+  return (_array(com, dt), _array(com_vel, dt), contacts, _array(gravity, dt), mass), tuple(batch), dt
+
+
+def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None, gravity=(0.0, 0.0, -9.81), *,
+                  config: Config = Config()) -> Result:
+  """Zero-step capturability of a batch of point-mass states (Del Prete et al. 2018).
+
+  Args:
+    com: ``(..., 3)`` CoM positions [m], or a :class:`CentroidalState` (then
+      ``com_vel``, ``contacts`` and ``mass`` come from it).
+    com_vel: ``(..., 3)`` CoM velocities [m/s].
+    contacts: :class:`Contacts` with leading dims ``...`` (or broadcastable).
+    mass: ``(...)`` total mass [kg]; the verdict does not depend on it, except
+      with ``Config.angular_momentum_rate_max`` (then it is required).
+    gravity: ``(3,)`` or ``(..., 3)`` gravity acceleration [m/s^2].
+    config: static engine settings.
+
+  Returns:
+    A :class:`Result` with leading dims ``...``. Works under ``jax.jit`` and
+    ``jax.vmap``, in float32 and float64.
+  """
+  args, batch, dt = _checked(com, com_vel, contacts, mass, gravity, config)
+  return _capturability_batched(*args, batch=batch, config=config, dtype=dt)
 
 
 def _dtype(x) -> np.dtype:

@@ -11,8 +11,8 @@ device (rounded up to whole engine chunks), so device memory stays bounded
 however large the batch is.
 
 **Why the split follows the engine's chunks.** The engine judges a flat batch
-in one solve (at most ``config.chunk()`` states: 1,024 on CPU, 2**20 on
-accelerators) or in a ``lax.map`` over chunks of that size, and XLA compiles
+in one solve (at most ``config.chunk(dtype, K)`` states: 1,024 on CPU, up to
+2**20 on accelerators) or in a ``lax.map`` over chunks of that size, and XLA compiles
 each solve for its shape: the same state judged in a 75-state and in a
 256-state solve, or in a chunk solved inside and outside the loop, rounds
 differently (about 1e-13 on margins, and now and then a degenerate pivot more
@@ -50,7 +50,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from capjax._progress import Progress
 from capjax.batching import map_chunked
-from capjax.capturability import _check_values, capturability
+from capjax.capturability import _checked, capturability
 from capjax.types import CentroidalState, Config, Contacts, Result
 
 
@@ -91,7 +91,7 @@ def map_sharded(fn: Callable, batch, shared=None, *, engine_chunk: int, mesh: Op
 
   ``fn`` is a per-state map that judges its batch in one solve or in chunks of
   ``engine_chunk`` states (as :func:`capjax.capturability` does with
-  ``config.chunk()``); every device gets whole chunks of the one-device grid,
+  ``config.chunk(dtype, K)``); every device gets whole chunks of the one-device grid,
   at least two, so the outputs equal one-device ``fn(batch, shared)`` bitwise
   (see the module docstring).
 
@@ -180,7 +180,7 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
     mesh: a one-axis ``jax.sharding.Mesh`` of this process's devices (default:
       all of them, :func:`default_mesh`).
     chunk_size: states per device per call, rounded up to whole engine chunks
-      (``config.chunk()``), two at least; bounds device memory. Default: the
+      (``config.chunk(dtype, K)``), two at least; bounds device memory. Default: the
       whole batch in one call.
     progress: ``True`` (a bar on stderr when it is a terminal) or a
       :class:`capjax._progress.Progress` to advance.
@@ -197,13 +197,9 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   host = lambda x: None if x is None else np.asarray(x)
   args = dict(com=host(com), com_vel=host(com_vel), mass=host(mass), gravity=host(gravity),
               contacts=None if contacts is None else jax.tree_util.tree_map(np.asarray, contacts))
-  # capturability's own checks and broadcasting, on shapes only (nothing is computed or
-  # sent to a device); its value checks run on the host arrays below.
-  spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
-  shapes = jax.eval_shape(lambda a: capturability(a["com"], a["com_vel"], a["contacts"], a["mass"], a["gravity"],
-                                                  config=config), spec)
-  _check_values(args["contacts"], args["mass"], args["gravity"])
-  batch = shapes.margin.shape
+  # capturability's own checks (shapes, dtypes, the host arrays' values) and batch shape,
+  # without tracing the engine (as jax.eval_shape of capturability would, once more).
+  _, batch, dtype = _checked(args["com"], args["com_vel"], args["contacts"], args["mass"], args["gravity"], config)
   n = math.prod(batch)
   # Broadcast views; reshape copies only an input broadcast along some of several batch dims.
   flat = lambda x, tail: np.broadcast_to(x, batch + tail).reshape((n,) + tail)
@@ -220,8 +216,8 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   gravity = args["gravity"]
   if gravity.ndim > 1:
     flat_batch["gravity"], gravity = flat(gravity, (3,)), None
-  res = map_sharded(_judge, flat_batch, gravity, engine_chunk=config.chunk(), mesh=mesh, chunk_size=chunk_size,
-                    progress=progress, label="capturability", config=config)
+  res = map_sharded(_judge, flat_batch, gravity, engine_chunk=config.chunk(dtype, k), mesh=mesh,
+                    chunk_size=chunk_size, progress=progress, label="capturability", config=config)
   return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
 
 

@@ -179,6 +179,16 @@ class Result:
 #: and where the calls are large enough to be worth it (GPU, measured at 1e6 only).
 _AUTO_COMPACT_FROM = {"cpu": 4096, "accelerator": 1 << 18}
 
+#: Device bytes per state of a compiled chunk (its arguments, outputs and temporaries) as
+#: ``itemsize * (a * K + b) + c``, for (no flywheel, flywheel): XLA's buffer assignment of the
+#: forward program, ``scripts/memory.py`` on the CPU, fitted to K = 4-16 in float32 and float64
+#: (exact to 0.3%; docs/benchmarks.md item 20). Independent of ``max_pieces`` there: the recorded
+#: bases are dead in a forward call, and XLA drops them; a derivative's program holds more.
+_BYTES_PER_STATE = {False: (142, 333, 209), True: (186, 780, 186)}
+#: A chunk's states on an accelerator take at most this many bytes (with the batch's own inputs and
+#: outputs, a batch of 1e6 states then fits in 8 GB).
+_ACCELERATOR_CHUNK_BYTES = 7e9
+
 
 @dataclasses.dataclass(frozen=True)
 class Config:
@@ -206,7 +216,10 @@ class Config:
       on CPU (the loops' per-iteration overhead spread over enough lanes while
       their data stays in cache: 1.04-1.33x less CPU time per state than 256 at
       batches of 1e3-1e5 on the 2-core CPU, ``docs/benchmarks.md`` item 18) and
-      2**20 on accelerators (which want wide batches; the cap bounds memory).
+      on accelerators (which want wide batches) the largest power of two up to
+      2**20 whose states take at most 7 GB (:meth:`bytes_per_state`): for two
+      feet (8 points) 2**20 in float32 and 2**19 in float64, fewer with more
+      points or a flywheel.
     angular_momentum_rate_max: beyond the paper: a bound [N m] on each
       component of the rate of change of the centroidal angular momentum
       while the CoM decelerates (a flywheel, the extension the paper's
@@ -254,11 +267,33 @@ class Config:
       k = 4 if (total or chunk) >= start else 0
     return tuple(chunk // k ** i for i in (1, 2) if k >= 2 and chunk // k ** i >= 8)
 
-  def chunk(self) -> int:
-    """The chunk size in force on the default backend."""
+  def bytes_per_state(self, dtype: Any, k: int) -> int:
+    """Device memory [bytes] per state of a forward call with ``k`` contact points, in ``dtype``.
+
+    The compiled chunk's arguments, outputs and temporaries (the tableaux of the
+    states in flight), as XLA's buffer assignment gives them (measured on the
+    CPU, ``scripts/memory.py``); a batch of ``n`` states in chunks of ``m``
+    needs about ``m * bytes_per_state`` plus its own inputs and outputs.
+    """
+    a, b, c = _BYTES_PER_STATE[self.angular_momentum_rate_max > 0]
+    return jnp.dtype(dtype).itemsize * (a * k + b) + c
+
+  def chunk(self, dtype: Any = None, k: Optional[int] = None, backend: Optional[str] = None) -> int:
+    """The chunk size in force for states in ``dtype`` with ``k`` contact points.
+
+    Without ``dtype`` and ``k`` (programs other than the engine's): 2**20 on
+    accelerators. ``backend``: ``"cpu"``, ``"gpu"``, ... (default: JAX's
+    default backend).
+    """
     if self.chunk_size is not None:
       return self.chunk_size
-    return 1024 if jax.default_backend() == "cpu" else 1 << 20
+    if (backend or jax.default_backend()) == "cpu":
+      return 1024
+    chunk = 1 << 20
+    if dtype is not None and k is not None:
+      while chunk > 1024 and chunk * self.bytes_per_state(dtype, k) > _ACCELERATOR_CHUNK_BYTES:
+        chunk //= 2
+    return chunk
 
   def tol(self, dtype: Any) -> float:
     if self.feasibility_tol is not None:

@@ -81,11 +81,13 @@ def main(argv=None) -> int:
   if max(counts) > len(local) or min(counts) < 1:
     raise SystemExit(f"--devices {args.devices}: this process has {len(local)} devices")
   n_max = max(counts)
-  base_chunk = capjax.Config().chunk()
+  dtype = np.float32 if args.float32 else np.float64
 
-  def config_for(n_states):
+  def config_for(n_states, k):
+    # k: the states' contact points; the backend's default chunk depends on it (a memory bound).
     if args.engine_chunk != "auto":
       return capjax.Config(chunk_size=int(args.engine_chunk), compact=args.compact)
+    base_chunk = capjax.Config().chunk(dtype, k)
     return capjax.Config(chunk_size=max(1, min(base_chunk, n_states // (2 * n_max))), compact=args.compact)
 
   meshes = {d: jax.make_mesh((d,), ("batch",), devices=local[:d]) for d in counts}
@@ -114,7 +116,7 @@ def main(argv=None) -> int:
   # The engine on random states.
   state = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(args.seed), args.batch, args.contacts)
   state = jax.tree_util.tree_map(np.asarray, state)
-  cfg = config_for(args.batch)
+  cfg = config_for(args.batch, state.contacts.points.shape[-2])
   measure("engine", args.batch, cfg,
           lambda mesh: capjax.label_sharded(state, mesh=mesh, chunk_size=args.chunk_size, config=cfg))
 
@@ -126,7 +128,7 @@ def main(argv=None) -> int:
     traj = rollout.make_rollout(model, args.steps, record_every=args.record_every)(qvel0)
     traj = jax.tree_util.tree_map(np.asarray, traj)
     n_states = int(traj.slide.size)
-    cfg = config_for(n_states)
+    cfg = config_for(n_states, traj.state.contacts.points.shape[-2])
     measure(f"MJX rollout labels (baselines {args.baselines})", n_states, cfg,
             lambda mesh: sharding.label_rollout_sharded(traj, mesh=mesh, chunk_size=args.chunk_size, config=cfg,
                                                         baselines=args.baselines))

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Where a first call of ``capjax.capturability`` spends its time: tracing, XLA compilation, the run.
 
-    python scripts/compile_time.py [--contacts 2 4] [--sizes 512 100352] [--repeats 3] [--lower-only]
+    python scripts/compile_time.py [--contacts 2 4] [--sizes 512 100352] [--repeats 3] [--lower-only | --sharded]
 
 For every contact count and batch size it clears JAX's caches and times, on
 random stances (:func:`capjax.scenarios.random_multi_contact`, a pool of 600
@@ -12,6 +12,10 @@ time exceeds its wall time; CPU time is what steal time on a shared machine
 does not inflate). It also counts the compiled program's ``while`` loops (each
 loop body is compiled on its own, so their number sets the compile time).
 Each figure is the best of ``--repeats``; one Markdown table on stdout.
+
+``--sharded`` times instead a whole first call of :func:`capjax.label_sharded`
+on host arrays over all local devices (checks, tracing, compilation and the
+run; with ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` a CPU has two).
 
 To compare two versions of the engine, run it from each checkout, alternating
 (``PYTHONPATH=OTHER_CHECKOUT python scripts/compile_time.py ...``): the table
@@ -30,6 +34,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 import capjax  # noqa: E402
 from capjax import scenarios  # noqa: E402
@@ -56,6 +61,15 @@ def first_call(args, config: capjax.Config, lower_only: bool = False) -> dict:
               loops=compiled.as_text().count(" while("))
 
 
+def sharded_first_call(args) -> dict:
+  """Wall and CPU seconds of a first call of ``label_sharded`` on host arrays, with JAX's caches cleared first."""
+  jax.clear_caches()
+  host = jax.tree_util.tree_map(np.asarray, args)
+  w0, c0 = time.perf_counter(), time.process_time()
+  capjax.label_sharded(*host)
+  return dict(first_wall=time.perf_counter() - w0, first_cpu=time.process_time() - c0)
+
+
 def revision(path: Path) -> str:
   """The checkout's git revision, marked ``+changes`` where its ``capjax/`` differs from it."""
   git = lambda *a: subprocess.run(["git", "-C", str(path), *a], capture_output=True, text=True, check=True).stdout
@@ -74,17 +88,27 @@ def main(argv=None):
   ap.add_argument("--repeats", type=int, default=3, help="fresh first calls per setting (the best is kept)")
   ap.add_argument("--float32", action="store_true")
   ap.add_argument("--lower-only", action="store_true", help="time the tracing and lowering only (seconds, not minutes)")
+  ap.add_argument("--sharded", action="store_true", help="time a first call of label_sharded on all local devices")
   args = ap.parse_args(argv)
   dtype = jnp.float32 if args.float32 else jnp.float64
   tree = Path(capjax.__file__).resolve().parents[1]
   print(f"- machine: {machine()}\n- capjax: {tree} (revision {revision(tree)}), {jnp.dtype(dtype).name}, "
         f"best of {args.repeats} first calls per row\n")
-  print("| contacts | batch | trace + lower [s wall / CPU] | XLA compile [s wall / CPU] | run [s] | while loops |")
-  print("| ---: | ---: | --- | --- | ---: | ---: |")
+  if args.sharded:
+    print(f"| contacts | batch | devices | first call of label_sharded [s wall / CPU] |\n| ---: | ---: | ---: | --- |")
+  else:
+    print("| contacts | batch | trace + lower [s wall / CPU] | XLA compile [s wall / CPU] | run [s] | while loops |")
+    print("| ---: | ---: | --- | --- | ---: | ---: |")
   for k in args.contacts:
     pool = scenarios.random_multi_contact(jax.random.PRNGKey(0), 600, k)
     for n in args.sizes:
       data = tiled(pool, n, dtype)
+      if args.sharded:
+        runs = [sharded_first_call(data) for _ in range(args.repeats)]
+        best = {key: min(r[key] for r in runs) for key in runs[0]}
+        print(f"| {k} | {n} | {len(jax.local_devices())} | {best['first_wall']:.2f} / {best['first_cpu']:.2f} |",
+              flush=True)
+        continue
       runs = [first_call(data, capjax.Config(), args.lower_only) for _ in range(args.repeats)]
       best = {key: min(r[key] for r in runs) for key in runs[0]}
       rest = ["-"] * 3 if args.lower_only else [f"{best['compile_wall']:.2f} / {best['compile_cpu']:.2f}",

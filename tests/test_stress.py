@@ -99,6 +99,33 @@ def test_compacting_the_loops_tails_changes_no_result():
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+def test_chunks_bound_device_memory():
+  # Config.bytes_per_state is a fit to XLA's buffer assignment; held against a compiled program here
+  # (a chunk of 4,096 states, compacted like large batches), so a change of the engine's memory shows.
+  for dtype, contacts, flywheel in ((jnp.float64, 2, 0.0), (jnp.float32, 3, 50.0)):
+    n, k = 4096, 4 * contacts
+    config = capjax.Config(chunk_size=n, angular_momentum_rate_max=flywheel)
+    s = lambda *shape, d=dtype: jax.ShapeDtypeStruct(shape, d)
+    shapes = (s(n, 3), s(n, 3), capjax.Contacts(points=s(n, k, 3), normals=s(n, k, 3), mu=s(n, k),
+                                                mask=s(n, k, d=jnp.dtype(bool))), s(n))
+    fn = jax.jit(lambda com, vel, c, mass: capjax.capturability(com, vel, c, mass, config=config))
+    m = fn.lower(*shapes).compile().memory_analysis()
+    measured = (m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes) / n
+    assert measured == pytest.approx(config.bytes_per_state(dtype, k), rel=0.02)
+  # An accelerator's default chunk: the largest power of two up to 2**20 within 7 GB.
+  for flywheel in (0.0, 50.0):
+    config = capjax.Config(angular_momentum_rate_max=flywheel)
+    for dtype in (jnp.float32, jnp.float64):
+      for k in range(1, 65):
+        chunk, size = config.chunk(dtype, k, backend="gpu"), config.bytes_per_state(dtype, k)
+        assert chunk * size <= 7e9 and (chunk == 1 << 20 or 2 * chunk * size > 7e9)
+  two_feet = capjax.Config()
+  assert two_feet.chunk(jnp.float32, 8, backend="gpu") == 1 << 20  # issue 7's 1e6 states in one chunk
+  assert two_feet.chunk(jnp.float64, 8, backend="gpu") == 1 << 19
+  assert two_feet.chunk(backend="gpu") == 1 << 20 and two_feet.chunk(jnp.float64, 8, backend="cpu") == 1024
+  assert capjax.Config(chunk_size=3000).chunk(jnp.float64, 64, backend="gpu") == 3000
+
+
 def test_compaction_defaults_and_errors(monkeypatch):
   auto = capjax.Config()
   # On CPU: on for calls of 4,096 states or more, in the chunks they are split into.
