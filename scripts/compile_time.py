@@ -95,7 +95,7 @@ def main(argv=None):
   print(f"- machine: {machine()}\n- capjax: {tree} (revision {revision(tree)}), {jnp.dtype(dtype).name}, "
         f"best of {args.repeats} first calls per row\n")
   if args.sharded:
-    print(f"| contacts | batch | devices | first call of label_sharded [s wall / CPU] |\n| ---: | ---: | ---: | --- |")
+    print("| contacts | batch | devices | first call of label_sharded [s wall / CPU] |\n| ---: | ---: | ---: | --- |")
   else:
     print("| contacts | batch | trace + lower [s wall / CPU] | XLA compile [s wall / CPU] | run [s] | while loops |")
     print("| ---: | ---: | --- | --- | ---: | ---: |")

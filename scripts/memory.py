@@ -6,7 +6,8 @@ For every (batch ``N``, ``C`` contacts of 4 points, dtype) it compiles
 ``capjax.capturability`` on shapes only (``jit(...).lower(...).compile()``,
 nothing is allocated) and prints the compiled program's
 ``memory_analysis()``: its arguments (the states), outputs (the ``Result``)
-and temporaries (the tableaux and bases of the states in flight), in total and per state (issue 7 asks that 1e6 states fit in 8 GB).
+and temporaries (the tableaux and bases of the states in flight), in total
+and per state (issue 7 asks that 1e6 states fit in 8 GB).
 
 ``--chunk`` sets ``Config(chunk_size=M)`` (``batch``: one chunk, the worst
 case for memory); by default it is the chunk an accelerator's
