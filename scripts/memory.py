@@ -15,6 +15,9 @@ case for memory); by default it is the chunk an accelerator's
 (whatever the machine). On a CPU the numbers are the CPU compiler's buffer
 assignment of that program, a close guide to, not a measurement of, a GPU's.
 
+``--grad`` reads the program of ``jax.grad`` of the margins' sum in the CoM
+instead (a derivative keeps each walk's recorded bases, ``Config.max_pieces``).
+
 ``--run`` also runs each program once on tiled random stances and, where the
 device reports it (GPUs do, CPUs do not), prints the device's peak bytes in use
 (``Device.memory_stats()["peak_bytes_in_use"]``; the peak of the process so
@@ -48,6 +51,8 @@ def _args(argv=None):
   p.add_argument("--flywheel", type=float, default=0.0,
                  help="Config.angular_momentum_rate_max [N m] (default 0: no flywheel; > 0 adds 8 columns and a row)")
   p.add_argument("--max-pieces", type=int, default=capjax.Config().max_pieces, help="Config.max_pieces")
+  p.add_argument("--grad", action="store_true",
+                 help="the program of jax.grad of the margins' sum in the CoM instead (it keeps the recorded bases)")
   p.add_argument("--run", action="store_true", help="also run each program and read the device's peak memory")
   return p.parse_args(argv)
 
@@ -72,7 +77,8 @@ def main(argv=None) -> int:
   dev = jax.devices()[0]
   print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
   mb = lambda x: f"{x / 1e6:,.1f}"
-  print(f"\nflywheel: angular_momentum_rate_max = {args.flywheel} N m; max_pieces = {args.max_pieces}")
+  print(f"\nflywheel: angular_momentum_rate_max = {args.flywheel} N m; max_pieces = {args.max_pieces}; "
+        f"program: {'jax.grad of the margins in the CoM' if args.grad else 'forward'}")
   print("\n| batch | K | dtype | chunk | arguments [MB] | outputs [MB] | temporaries [MB] | total [GB] "
         "| total per state [B] | compile [s] | device peak [MB] |")
   print("| ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |", flush=True)
@@ -85,6 +91,9 @@ def main(argv=None) -> int:
         chunk = {"batch": n, "gpu": config.chunk(dt, k, backend="gpu")}.get(args.chunk) or int(args.chunk)
         config = dataclasses.replace(config, chunk_size=chunk)
         fn = jax.jit(lambda com, vel, c, mass: capjax.capturability(com, vel, c, mass, config=config))
+        if args.grad:
+          fn = jax.jit(jax.grad(lambda com, vel, c, mass: capjax.capturability(com, vel, c, mass,
+                                                                              config=config).margin.sum()))
         s = lambda *shape, d=dt: jax.ShapeDtypeStruct(shape, d)
         shapes = (s(n, 3), s(n, 3), capjax.Contacts(points=s(n, k, 3), normals=s(n, k, 3), mu=s(n, k),
                                                     mask=s(n, k, d=jnp.dtype(bool))), s(n))
