@@ -25,5 +25,8 @@ def map_chunks(fn, args, chunk: int):
   pad = (-n) % chunk
   padded = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]) if pad else x, args)
   chunked = jax.tree_util.tree_map(lambda x: x.reshape((-1, chunk) + x.shape[1:]), padded)
-  out = jax.lax.map(lambda a: fn(*a), chunked)
+  # jax.checkpoint: under reverse mode a chunk's residuals are recomputed from its inputs in the
+  # backward pass instead of being kept for every chunk at once, so the chunks bound a gradient's
+  # memory too (docs/benchmarks.md item 20). A forward-only program is the same without it.
+  out = jax.lax.map(jax.checkpoint(lambda a: fn(*a), prevent_cse=False), chunked)
   return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)
