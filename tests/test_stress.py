@@ -126,6 +126,20 @@ def test_chunks_bound_device_memory():
   assert capjax.Config(chunk_size=3000).chunk(jnp.float64, 64, backend="gpu") == 3000
 
 
+def test_chunks_bound_a_gradients_memory():
+  # Reverse mode once kept every chunk's residuals (63 KB/state for two chunks of 4,096 against 51 KB for
+  # one); each chunk is now recomputed from its inputs in the backward pass, so four chunks take about the
+  # temporaries of one.
+  def temps(n):
+    config = capjax.Config(chunk_size=256)
+    s = lambda *shape, d=jnp.float32: jax.ShapeDtypeStruct(shape, d)
+    shapes = (s(n, 3), s(n, 3), capjax.Contacts(points=s(n, 8, 3), normals=s(n, 8, 3), mu=s(n, 8),
+                                                mask=s(n, 8, d=jnp.dtype(bool))))
+    margin = lambda com, vel, c: jnp.sum(capjax.capturability(com, vel, c, config=config).margin)
+    return jax.jit(jax.grad(margin)).lower(*shapes).compile().memory_analysis().temp_size_in_bytes
+  assert temps(1024) < 1.5 * temps(512)
+
+
 def test_compaction_defaults_and_errors(monkeypatch):
   auto = capjax.Config()
   # On CPU: on for calls of 4,096 states or more, in the chunks they are split into.
