@@ -99,15 +99,20 @@ def test_compacting_the_loops_tails_changes_no_result():
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+def _state_shapes(n, k, dtype):
+  """Shapes of ``n`` states with ``k`` contact points: (com, com_vel, contacts), for lowering only."""
+  s = lambda *shape, d=dtype: jax.ShapeDtypeStruct(shape, d)
+  return (s(n, 3), s(n, 3), capjax.Contacts(points=s(n, k, 3), normals=s(n, k, 3), mu=s(n, k),
+                                            mask=s(n, k, d=jnp.dtype(bool))))
+
+
 def test_chunks_bound_device_memory():
   # Config.bytes_per_state is a fit to XLA's buffer assignment; held against a compiled program here
   # (a chunk of 4,096 states, compacted like large batches), so a change of the engine's memory shows.
   for dtype, contacts, flywheel in ((jnp.float64, 2, 0.0), (jnp.float32, 3, 50.0)):
     n, k = 4096, 4 * contacts
     config = capjax.Config(chunk_size=n, angular_momentum_rate_max=flywheel)
-    s = lambda *shape, d=dtype: jax.ShapeDtypeStruct(shape, d)
-    shapes = (s(n, 3), s(n, 3), capjax.Contacts(points=s(n, k, 3), normals=s(n, k, 3), mu=s(n, k),
-                                                mask=s(n, k, d=jnp.dtype(bool))), s(n))
+    shapes = _state_shapes(n, k, dtype) + (jax.ShapeDtypeStruct((n,), dtype),)
     fn = jax.jit(lambda com, vel, c, mass: capjax.capturability(com, vel, c, mass, config=config))
     m = fn.lower(*shapes).compile().memory_analysis()
     measured = (m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes) / n
@@ -132,9 +137,7 @@ def test_chunks_bound_a_gradients_memory():
   # temporaries of one.
   def temps(n):
     config = capjax.Config(chunk_size=256)
-    s = lambda *shape, d=jnp.float32: jax.ShapeDtypeStruct(shape, d)
-    shapes = (s(n, 3), s(n, 3), capjax.Contacts(points=s(n, 8, 3), normals=s(n, 8, 3), mu=s(n, 8),
-                                                mask=s(n, 8, d=jnp.dtype(bool))))
+    shapes = _state_shapes(n, 8, jnp.float32)
     margin = lambda com, vel, c: jnp.sum(capjax.capturability(com, vel, c, config=config).margin)
     return jax.jit(jax.grad(margin)).lower(*shapes).compile().memory_analysis().temp_size_in_bytes
   assert temps(1024) < 1.5 * temps(512)
