@@ -23,6 +23,15 @@ pricing selects and no pivot changes) and the batch to a multiple of
 evaluated by XLA, for tests; slow). Triton lowers no value slicing and no
 boolean reductions, so columns and rows are read by one-hot sums (exact: one
 nonzero term) and "any" is a ``max`` over int32.
+
+How the loop stops is a choice (``stop``), because Triton's compiler is the
+constraint: on jax 0.11.2 (H100 and H200, session 28) XLA's compilation of the
+kernel ended in a segmentation fault when the loop carried a scalar "any lane
+running" from its body to its condition, and compiled when the condition
+was a trip count alone (``scripts/pallas_probe.py``). ``"cond"`` computes that
+reduction in the condition instead, ``"skip"`` runs ``max_steps`` trips with
+the body under a ``lax.cond`` on it, ``"fixed"`` runs ``max_steps`` trips with
+no test (lanes freeze, so every choice gives the same results).
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ from jax.experimental import pallas as pl
 from capjax import simplex
 
 _RUNNING = -1
+STOPS = ("cond", "skip", "fixed")
 
 
 def _pow2(n: int) -> int:
@@ -66,8 +76,13 @@ def _row(T, r):
   return jnp.sum(jnp.where(ri == r, T, 0.0), axis=1)
 
 
+def _running(status):
+  """Whether any lane of ``status`` (``(S, 1)``) is still running, as a scalar bool."""
+  return jnp.max((status == _RUNNING).astype(jnp.int32)) > 0
+
+
 def _solve_kernel(T_ref, basis_ref, t_row_ref, has_t_ref, T_out, basis_out, status_out, n_out, *, layout, tol,
-                  max_steps, bland_after):
+                  max_steps, bland_after, stop):
   """One block of ``S`` LPs: the loop of ``simplex.solve``, each lane frozen once its status is final."""
   m = layout.n_rows
   T = T_ref[...]
@@ -80,7 +95,7 @@ def _solve_kernel(T_ref, basis_ref, t_row_ref, has_t_ref, T_out, basis_out, stat
   inf = jnp.asarray(jnp.inf, dt)
 
   def body(c):
-    step, _, T, basis, status, n, degen = c
+    step, T, basis, status, n, degen = c
     act = status == _RUNNING
     bland = degen >= bland_after
     x = _column(T, layout.col_rhs0)  # simplex.rhs at theta = 0: the b1 column does not count
@@ -113,19 +128,27 @@ def _solve_kernel(T_ref, basis_ref, t_row_ref, has_t_ref, T_out, basis_out, stat
     basis = jnp.where(do & (ri == r), j, basis)
     degen = jnp.where(do, jnp.where(rmin <= tol, degen + 1, 0), degen)
     status = jnp.where(act, new_status, status)
-    return step + 1, jnp.max((status == _RUNNING).astype(jnp.int32)), T, basis, status, n + do.astype(jnp.int32), degen
+    return step + 1, T, basis, status, n + do.astype(jnp.int32), degen
 
   zero = jnp.zeros((S, 1), jnp.int32)
-  init = (jnp.int32(0), jnp.int32(1), T, basis_ref[...], zero + _RUNNING, zero, zero)
-  _, _, T, basis, status, n, _ = jax.lax.while_loop(lambda c: (c[0] < max_steps) & (c[1] > 0), body, init)
+  init = (jnp.int32(0), T, basis_ref[...], zero + _RUNNING, zero, zero)
+  trips = lambda c: c[0] < max_steps
+  if stop == "cond":
+    loop = lambda: jax.lax.while_loop(lambda c: trips(c) & _running(c[3]), body, init)
+  elif stop == "skip":
+    skip = lambda c: (c[0] + 1,) + c[1:]
+    loop = lambda: jax.lax.while_loop(trips, lambda c: jax.lax.cond(_running(c[3]), body, skip, c), init)
+  else:
+    loop = lambda: jax.lax.while_loop(trips, body, init)
+  _, T, basis, status, n, _ = loop()
   T_out[...] = T
   basis_out[...] = basis
   status_out[...] = jnp.where(status == _RUNNING, simplex.MAX_STEPS, status)
   n_out[...] = n
 
 
-def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bland_after: int, *, block: int = 16,
-          num_warps: int = 4, interpret: bool | None = None) -> simplex.Solution:
+def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bland_after: int, *,
+          block: int | None = None, num_warps: int = 1, stop: str = "cond", interpret: bool | None = None) -> simplex.Solution:
   """``jax.vmap(simplex.solve)`` over a batch of LPs, as one Pallas kernel.
 
   Args:
@@ -134,16 +157,24 @@ def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bl
       and ``has_t`` ``(B,)``.
     layout, tol, max_steps, bland_after: as for :func:`simplex.solve` (static).
     block: LPs per kernel instance (a power of two): more amortizes the
-      per-instance work, fewer leaves more registers per LP.
-    num_warps: Triton warps per instance.
+      per-instance work, fewer leaves more registers per LP. ``None``: 4 in
+      float32, 2 in float64, the fastest of blocks 2-32 on an H100 (with
+      ``num_warps=1``; docs/benchmarks.md, item 14).
+    num_warps: Triton warps per instance (1 was the fastest of 1-8 there).
+    stop: how a block's loop ends once all its lanes are final, one of
+      :data:`STOPS` (the module's docstring says why there is a choice).
     interpret: run in Pallas's interpret mode; ``None``: when the default
       backend is not a GPU.
 
   Returns:
     A batched :class:`simplex.Solution` with the input's shapes.
   """
+  if block is None:
+    block = 4 if jnp.dtype(lp.T.dtype).itemsize <= 4 else 2
   if block < 1 or block & (block - 1):
     raise ValueError(f"block must be a power of two, got {block}")
+  if stop not in STOPS:
+    raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
   T = jnp.asarray(lp.T)
   if T.ndim != 3 or T.shape[1:] != (layout.n_rows + 2, layout.n_cols):
     raise ValueError(f"lp.T must be (B, {layout.n_rows + 2}, {layout.n_cols}) for {layout}, got {T.shape}")
@@ -159,7 +190,7 @@ def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bl
   t_row, has_t = lane(lp.t_row), lane(lp.has_t)
   spec = lambda *shape: pl.BlockSpec((block,) + shape, lambda i: (i,) + (0,) * len(shape))
   kernel = functools.partial(_solve_kernel, layout=layout, tol=float(tol), max_steps=int(max_steps),
-                             bland_after=int(bland_after))
+                             bland_after=int(bland_after), stop=stop)
   params = {}
   if not interpret:
     from jax.experimental.pallas import triton as pl_triton

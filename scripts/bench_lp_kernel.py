@@ -10,8 +10,11 @@ result is compared with the loop's on the same device: statuses, pivot counts
 and bases equal, and the largest tableau difference relative to the entry's
 size. On a CPU the kernel runs in Pallas's interpret mode: a check, not a timing.
 
-  python scripts/bench_lp_kernel.py --sizes 100000 1000000 4000000 --blocks 8 16 32   # a GPU
+  python scripts/bench_lp_kernel.py --sizes 1000000 4000000 --blocks 2 4 8 --warps 1 2   # a GPU
   python scripts/bench_lp_kernel.py --sizes 2000 --blocks 16 --dtypes float64          # CPU check
+
+A kernel Triton's compiler crashes on ends the process (session 28: a segmentation fault), so run one
+``--stops`` choice per process where that may happen.
 """
 
 from __future__ import annotations
@@ -53,8 +56,10 @@ def main():
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
   p.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
-  p.add_argument("--blocks", type=int, nargs="+", default=[16])
-  p.add_argument("--warps", type=int, nargs="+", default=[4])
+  p.add_argument("--blocks", type=int, nargs="+", default=[2, 4, 8])
+  p.add_argument("--warps", type=int, nargs="+", default=[1])
+  p.add_argument("--stops", nargs="+", default=["cond"], choices=simplex_kernel.STOPS,
+                 help="how the kernel's loop ends (simplex_kernel.solve's stop)")
   p.add_argument("--pool", type=int, default=10_000, help="distinct LPs, tiled to each size")
   p.add_argument("--min-time", type=float, default=1.0)
   args = p.parse_args()
@@ -72,9 +77,11 @@ def main():
       idx = jnp.arange(n) % args.pool
       lp = jax.block_until_ready(jax.tree_util.tree_map(lambda x: x[idx], pool))
       rows = [("loop", loop)]
-      for blk in args.blocks:
-        for w in args.warps:
-          rows.append((f"kernel block {blk} nw {w}", jax.jit(kernel_solver(blk, w, layout, tol, cfg))))
+      for stop in args.stops:
+        for blk in args.blocks:
+          for w in args.warps:
+            rows.append((f"kernel stop {stop} block {blk} nw {w}", jax.jit(kernel_solver(blk, w, stop, layout, tol,
+                                                                                        cfg))))
       ref = None
       for name, fn in rows:
         t0 = time.perf_counter()
@@ -95,10 +102,10 @@ def main():
               f"{n / warm:,.0f} LPs/s{same}", flush=True)
 
 
-def kernel_solver(block, warps, layout, tol, cfg):
+def kernel_solver(block, warps, stop, layout, tol, cfg):
   """The kernel with these launch settings, as a function of a batched LP."""
   return lambda lp: simplex_kernel.solve(lp, layout, tol, cfg.max_iterations, cfg.bland_after, block=block,
-                                         num_warps=warps)
+                                         num_warps=warps, stop=stop)
 
 
 if __name__ == "__main__":

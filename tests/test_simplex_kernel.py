@@ -133,16 +133,40 @@ def test_kernel_rejects_bad_arguments():
     simplex_kernel.solve(lp, layout, 1e-9, 10, 4, block=12)
   with pytest.raises(ValueError, match="lp.T must be"):
     simplex_kernel.solve(lp, simplex.Layout(n_lam=16), 1e-9, 10, 4)
+  with pytest.raises(ValueError, match="stop must be one of"):
+    simplex_kernel.solve(lp, layout, 1e-9, 10, 4, stop="never")
 
 
+def test_kernel_stops_agree(stances):
+  """Every ``stop`` gives the same results to the bit: finished lanes are frozen, so extra trips change nothing.
+
+  With a cap that leaves some lanes running (``MAX_STEPS``) and the default block (2 in float64, with an odd
+  batch's padding lanes)."""
+  W, a, b0 = _stance_lps(stances, jnp.float64, n=201)
+  cfg = Config()
+  layout = simplex.Layout(n_lam=W.shape[-1])
+  lp = jax.vmap(lambda W, a, b0: simplex.init(W, a, b0, jnp.zeros_like(b0), 0.0, 1.0, 1e-9))(W, a, b0)
+  for cap in (cfg.max_iterations, 8):
+    out = [jax.jit(lambda lp, s=s: simplex_kernel.solve(lp, layout, 1e-9, cap, cfg.bland_after, stop=s))(lp)
+           for s in simplex_kernel.STOPS]
+    for other in out[1:]:
+      jax.tree_util.tree_map(np.testing.assert_array_equal, out[0], other)
+    status = np.asarray(out[0].status)
+    if cap == 8:
+      assert 10 < np.sum(status == simplex.MAX_STEPS) < 201
+    else:
+      assert np.sum(status == simplex.OPTIMAL) > 150
+
+
+@pytest.mark.parametrize("stop", simplex_kernel.STOPS)
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-def test_kernel_lowers_to_triton(dtype):
+def test_kernel_lowers_to_triton(dtype, stop):
   """The kernel lowers for a GPU (Triton) on a machine without one: no op outside what Pallas's Triton backend takes."""
   pytest.importorskip("jax.experimental.pallas.triton")
   layout = simplex.Layout(n_lam=32)
   b = 1000
   lp = simplex.LP(T=jax.ShapeDtypeStruct((b, 8, layout.n_cols), dtype), basis=jax.ShapeDtypeStruct((b, 6), jnp.int32),
                   t_row=jax.ShapeDtypeStruct((b,), jnp.int32), has_t=jax.ShapeDtypeStruct((b,), jnp.bool_))
-  f = jax.jit(lambda lp: simplex_kernel.solve(lp, layout, 1e-6, 120, 4, interpret=False))
+  f = jax.jit(lambda lp: simplex_kernel.solve(lp, layout, 1e-6, 120, 4, stop=stop, interpret=False))
   text = f.trace(lp).lower(lowering_platforms=("cuda",)).as_text()
   assert "__gpu$xla.gpu.triton" in text

@@ -9,7 +9,7 @@
 # Logs go to $OUT.
 . scripts/device/setup.sh
 run() { lim=$1 log=$2; shift 2; timeout "$lim" python "$@" 2>&1 | grep -v "warp\|libtpu" | tee "$OUT/$log"; }
-run "$1" bench_lp_kernel.txt scripts/bench_lp_kernel.py --sizes 1000000 4000000 --blocks 8 16 32 --min-time 0.5
+run "$1" bench_lp_kernel.txt scripts/bench_lp_kernel.py --sizes 1000000 4000000 --blocks 2 4 8 --warps 1 --min-time 0.5
 run "$2" gpu_quick.txt scripts/gpu_quick.py 1000000
 run "$3" check_float32.txt scripts/check_float32.py --n 1000000
 [ -n "$4" ] && run "$4" memory.txt scripts/memory.py --sizes 1048576 --dtypes float32 float64 --run
