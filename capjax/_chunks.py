@@ -25,8 +25,8 @@ def map_chunks(fn, args, chunk: int):
   pad = (-n) % chunk
   padded = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]) if pad else x, args)
   chunked = jax.tree_util.tree_map(lambda x: x.reshape((-1, chunk) + x.shape[1:]), padded)
-  # jax.checkpoint: under reverse mode a chunk's residuals are recomputed from its inputs in the
-  # backward pass instead of being kept for every chunk at once, so the chunks bound a gradient's
-  # memory too (docs/benchmarks.md item 20). A forward-only program is the same without it.
-  out = jax.lax.map(jax.checkpoint(lambda a: fn(*a), prevent_cse=False), chunked)
+  # No jax.checkpoint around a chunk, though it would bound a gradient's memory by the chunk: on XLA:CPU
+  # (jax 0.10.2) the checkpointed gradient of 8,192 states in chunks of 1,024 deadlocked on its first run
+  # (docs/benchmarks.md item 20, session 28). So reverse mode keeps every chunk's residuals.
+  out = jax.lax.map(lambda a: fn(*a), chunked)
   return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)

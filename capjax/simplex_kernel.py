@@ -148,7 +148,8 @@ def _solve_kernel(T_ref, basis_ref, t_row_ref, has_t_ref, T_out, basis_out, stat
 
 
 def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bland_after: int, *,
-          block: int | None = None, num_warps: int = 1, stop: str = "cond", interpret: bool | None = None) -> simplex.Solution:
+          block: int | None = None, num_warps: int = 1, stop: str = "cond",
+          interpret: bool | None = None) -> simplex.Solution:
   """``jax.vmap(simplex.solve)`` over a batch of LPs, as one Pallas kernel.
 
   Args:

@@ -18,10 +18,10 @@ assignment of that program, a close guide to, not a measurement of, a GPU's.
 ``--grad`` reads the program of ``jax.grad`` of the margins' sum in the CoM
 instead (a derivative keeps each walk's recorded bases, ``Config.max_pieces``).
 
-``--run`` also runs each program once on tiled random stances and, where the
-device reports it (GPUs do, CPUs do not), prints the device's peak bytes in use
-(``Device.memory_stats()["peak_bytes_in_use"]``; the peak of the process so
-far, so run the sizes in increasing order).
+``--run`` also runs each program on tiled random stances: it prints the best
+of two warm runs' wall time and, where the device reports it (GPUs do, CPUs do
+not), the device's peak bytes in use (``Device.memory_stats()["peak_bytes_in_use"]``;
+the peak of the process so far, so run the sizes in increasing order).
 """
 
 from __future__ import annotations
@@ -53,7 +53,8 @@ def _args(argv=None):
   p.add_argument("--max-pieces", type=int, default=capjax.Config().max_pieces, help="Config.max_pieces")
   p.add_argument("--grad", action="store_true",
                  help="the program of jax.grad of the margins' sum in the CoM instead (it keeps the recorded bases)")
-  p.add_argument("--run", action="store_true", help="also run each program and read the device's peak memory")
+  p.add_argument("--run", action="store_true",
+                 help="also run each program: its warm wall time and the device's peak memory")
   return p.parse_args(argv)
 
 
@@ -80,8 +81,8 @@ def main(argv=None) -> int:
   print(f"\nflywheel: angular_momentum_rate_max = {args.flywheel} N m; max_pieces = {args.max_pieces}; "
         f"program: {'jax.grad of the margins in the CoM' if args.grad else 'forward'}")
   print("\n| batch | K | dtype | chunk | arguments [MB] | outputs [MB] | temporaries [MB] | total [GB] "
-        "| total per state [B] | compile [s] | device peak [MB] |")
-  print("| ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |", flush=True)
+        "| total per state [B] | compile [s] | warm run [ms] | device peak [MB] |")
+  print("| ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |", flush=True)
   for dtype in args.dtypes:
     dt = jnp.dtype(dtype)
     for contacts in args.contacts:
@@ -102,14 +103,21 @@ def main(argv=None) -> int:
         seconds = time.perf_counter() - t
         m = compiled.memory_analysis()
         total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
-        peak = "n/a"
+        peak = run = "n/a"
         if args.run:
-          jax.block_until_ready(compiled(*_states(n, contacts, dt), jnp.full(n, 60.0, dt)))
+          inputs = (*_states(n, contacts, dt), jnp.full(n, 60.0, dt))
+          jax.block_until_ready(compiled(*inputs))
           p = _peak()
           peak = "n/a" if p is None else mb(p)
+          runs = []
+          for _ in range(2):
+            t = time.perf_counter()
+            jax.block_until_ready(compiled(*inputs))
+            runs.append(time.perf_counter() - t)
+          run = f"{min(runs) * 1e3:,.1f}"
         print(f"| {n:,} | {k} | {dt.name} | {config.chunk():,} | {mb(m.argument_size_in_bytes)} | "
               f"{mb(m.output_size_in_bytes)} | {mb(m.temp_size_in_bytes)} | {total / 1e9:.2f} | {total / n:,.0f} | "
-              f"{seconds:.1f} | {peak} |", flush=True)
+              f"{seconds:.1f} | {run} | {peak} |", flush=True)
   return 0
 
 

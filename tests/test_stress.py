@@ -1,5 +1,9 @@
 """Garbage at scale, host-side chunking, and the iteration caps."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,6 +11,8 @@ import pytest
 
 import capjax
 from capjax import Status
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_garbage_at_batch_1e5_stays_finite():
@@ -131,16 +137,20 @@ def test_chunks_bound_device_memory():
   assert capjax.Config(chunk_size=3000).chunk(jnp.float64, 64, backend="gpu") == 3000
 
 
-def test_chunks_bound_a_gradients_memory():
-  # Reverse mode once kept every chunk's residuals (63 KB/state for two chunks of 4,096 against 51 KB for
-  # one); each chunk is now recomputed from its inputs in the backward pass, so four chunks take about the
-  # temporaries of one.
-  def temps(n):
-    config = capjax.Config(chunk_size=256)
-    shapes = _state_shapes(n, 8, jnp.float32)
-    margin = lambda com, vel, c: jnp.sum(capjax.capturability(com, vel, c, config=config).margin)
-    return jax.jit(jax.grad(margin)).lower(*shapes).compile().memory_analysis().temp_size_in_bytes
-  assert temps(1024) < 1.5 * temps(512)
+def test_gradient_over_several_chunks_runs():
+  # A gradient over 8 chunks, run in a subprocess with a time limit: with each chunk under jax.checkpoint
+  # (session 27) this run deadlocked on XLA:CPU (all threads waiting, no CPU used, for 20 minutes) where it
+  # takes about 2.5 s after a 50 s compilation; the checkpoint is gone, and this keeps it from coming back
+  # unnoticed (the other gradient tests fit one chunk).
+  cmd = [sys.executable, str(REPO / "scripts" / "memory.py"), "--sizes", "8192", "--chunk", "1024", "--dtypes",
+         "float64", "--grad", "--run"]
+  try:
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
+  except subprocess.TimeoutExpired:
+    pytest.fail("jax.grad over 8 chunks of 1,024 states did not finish in 900 s")
+  assert out.returncode == 0, out.stderr[-2000:]
+  row = [ln for ln in out.stdout.splitlines() if ln.startswith("| 8,192 |")]
+  assert len(row) == 1 and row[0].split("|")[11].strip() != "n/a", out.stdout  # the warm run was timed
 
 
 def test_compaction_defaults_and_errors(monkeypatch):
