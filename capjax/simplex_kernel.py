@@ -134,13 +134,12 @@ def _solve_kernel(T_ref, basis_ref, t_row_ref, has_t_ref, T_out, basis_out, stat
   init = (jnp.int32(0), T, basis_ref[...], zero + _RUNNING, zero, zero)
   trips = lambda c: c[0] < max_steps
   if stop == "cond":
-    loop = lambda: jax.lax.while_loop(lambda c: trips(c) & _running(c[3]), body, init)
+    cond, step = lambda c: trips(c) & _running(c[3]), body
   elif stop == "skip":
-    skip = lambda c: (c[0] + 1,) + c[1:]
-    loop = lambda: jax.lax.while_loop(trips, lambda c: jax.lax.cond(_running(c[3]), body, skip, c), init)
+    cond, step = trips, lambda c: jax.lax.cond(_running(c[3]), body, lambda c: (c[0] + 1,) + c[1:], c)
   else:
-    loop = lambda: jax.lax.while_loop(trips, body, init)
-  _, T, basis, status, n, _ = loop()
+    cond, step = trips, body
+  _, T, basis, status, n, _ = jax.lax.while_loop(cond, step, init)
   T_out[...] = T
   basis_out[...] = basis
   status_out[...] = jnp.where(status == _RUNNING, simplex.MAX_STEPS, status)

@@ -14,7 +14,6 @@ exception, with its first line) or ``crash`` (the process's exit status).
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -148,7 +147,7 @@ def main():
       for rung in RUNGS:
         cmd = [sys.executable, __file__, "--rung", rung, "--dtypes", dtype_name, "--block", str(args.block),
                "--x64", x64, "--stop", args.stop]
-        p_ = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=dict(os.environ))
+        p_ = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if p_.returncode == 0:
           what = "ok"
         else:
