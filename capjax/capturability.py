@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from capjax import cones, integrate, simplex
+from capjax import _kernel_loop, cones, integrate, simplex
 from capjax._chunks import map_chunks
 from capjax.types import CentroidalState, Config, Contacts, Result, Status
 
@@ -97,6 +97,9 @@ class _Ctx(NamedTuple):
   max_alpha: float
   bland_after: int
   compact: tuple = ()  # sub-batch sizes of the loops' tails (see _masked_while)
+  pieces: int = 0  # Config.max_pieces (the walk's records may be padded beyond it)
+  kernel: int = 0  # Config.kernel_block: states per loop kernel instance (0: XLA loops)
+  warps: int = 1  # Config.kernel_warps
 
 
 def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
@@ -141,7 +144,7 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
     end_eff = jnp.where(c1_end, alpha_star, end)
   else:
     # Algorithm 2 succeeds once alpha reaches s_min.
-    c1_now = jnp.zeros((), bool)
+    c1_now = None  # (not a constant False: Triton lowers no "not" of a constant)
     c1_end = target <= end
     end_eff = jnp.minimum(end, target)
   p = integrate.piece(w.dalpha, a0, gamma, jnp.maximum(end_eff - w.alpha, 0.0))
@@ -149,13 +152,14 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   # C1 / reaching s_min at the end of the piece; no stop and no end at all
   # cannot happen in exact arithmetic: call it divergence (C1).
   at_end = ~p.stopped & (c1_end | (end_eff >= ctx.max_alpha))
-  step_out = jnp.where(c1_now, _C1, jnp.where(p.stopped, _STOP, jnp.where(at_end, _C1, _RUN)))
+  step_out = jnp.where(p.stopped, _STOP, jnp.where(at_end, _C1, _RUN))
+  step_out = step_out if c1_now is None else jnp.where(c1_now, _C1, step_out)
   kind = jnp.where(p.stopped, _END_STOP, jnp.where(c1_end, _END_C1, jnp.where(at_end, _END_OTHER, _END_BREAK)))
   # Field by field: the tableau changes only by the (masked) pivot.
   step = ready & ~do
-  rec = step & ~c1_now
-  slot = (jnp.arange(w.bases.shape[0]) == jnp.minimum(w.n_pieces, w.bases.shape[0] - 1)) & rec
-  move = step & ~c1_now
+  move = step if c1_now is None else step & ~c1_now  # a piece is integrated (and recorded)
+  P = ctx.pieces or w.bases.shape[0]
+  slot = (jnp.arange(w.bases.shape[0]) == jnp.minimum(w.n_pieces, P - 1)) & move
   end_now = ~do & (unbounded | infeasible)
   out = jnp.where(do, w.out, jnp.where(end_now, jnp.where(unbounded, _UNBOUNDED, _C2), jnp.where(step, step_out, w.out)))
   kinds = jnp.where(slot, kind, w.kinds)
@@ -169,7 +173,7 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
     last = (jnp.arange(w.bases.shape[0]) == w.n_pieces - 1) & step & c1_now & (kinds == _END_BREAK)
     kinds = jnp.where(last, _END_C1, kinds)
   return w._replace(
-      lp=simplex.apply(lp, r, j, do, after=(beta_n, gamma_n, end)),
+      lp=simplex.apply(lp, r, j, do, after=(beta_n, gamma_n, end), layout=lay),
       mode=i32(jnp.where(do, mode, jnp.where(step, DUAL, w.mode))),
       alpha=jnp.where(move, alpha1, w.alpha),
       dalpha=jnp.where(move, p.dalpha, w.dalpha),
@@ -202,7 +206,7 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   flip = p2_end & lo
   row_scale = jnp.where((jnp.arange(lp.T.shape[0]) == lay.row_d2) & flip, -1.0, 1.0).astype(lp.T.dtype)
   do = pc.found & ~p1_end
-  lp2 = simplex.apply(lp, pc.r, pc.j, do, row_scale, after=beta_n)
+  lp2 = simplex.apply(lp, pc.r, pc.j, do, row_scale, after=beta_n, layout=lay)
   done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo)
   return s._replace(
       lp=lp2,
@@ -389,7 +393,8 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   has_fw = config.angular_momentum_rate_max > 0
   layout = simplex.Layout(4 * K + 9, simplex.N_ROWS + 1) if has_fw else simplex.Layout(4 * K)
   ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after,
-             compact=compact)
+             compact=compact, pieces=config.max_pieces, kernel=config.kernel(dt),
+             warps=config.kernel_warps)
   cap = config.max_iterations
   P = config.max_pieces
   g_norm = jnp.linalg.norm(gravity, axis=-1)
@@ -677,6 +682,19 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
   return out
 
 
+def _loop(body, carry, running, cap, args, ctx: _Ctx):
+  """``_masked_while`` of ``body(carry, *args, ctx=...)`` (per state), or its kernel (``ctx.kernel``).
+
+  The kernel's body works on padded shapes (``simplex.Layout.width``: one-hot
+  reads, the tableau's columns padded to a power of two).
+  """
+  if not ctx.kernel:
+    return _masked_while(jax.vmap(functools.partial(body, ctx=ctx)), carry, running, cap, args, ctx.compact)
+  padded = ctx._replace(layout=ctx.layout._replace(width=_kernel_loop.pow2(ctx.layout.n_cols)))
+  return _kernel_loop.masked_while(jax.vmap(functools.partial(body, ctx=padded)), carry, running, cap, args,
+                                   block=ctx.kernel, num_warps=ctx.warps)
+
+
 def _masked_while(body, carry, running, cap, args=(), compact=()):
   """``while_loop`` of a per-state ``body(carry, *args)`` (already vmapped) over states that run.
 
@@ -716,14 +734,12 @@ def _masked_while(body, carry, running, cap, args=(), compact=()):
 
 
 def _run_walk(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx, cap) -> _Walk:
-  body = jax.vmap(functools.partial(_walk_body, is_min=is_min, ctx=ctx))
-  w = _masked_while(body, w, lambda c: c.out == _RUN, cap, (g_norm, target), ctx.compact)
+  w = _loop(functools.partial(_walk_body, is_min=is_min), w, lambda c: c.out == _RUN, cap, (g_norm, target), ctx)
   return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
 
 
 def _run_static(s: _Static, feas_only, ctx: _Ctx, cap) -> _Static:
-  body = jax.vmap(functools.partial(_static_body, ctx=ctx))
-  return _masked_while(body, s, lambda c: ~c.done, cap, (feas_only,), ctx.compact)
+  return _loop(_static_body, s, lambda c: ~c.done, cap, (feas_only,), ctx)
 
 
 def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
@@ -731,13 +747,13 @@ def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
   bland = w.degen >= ctx.bland_after
   dc = simplex.dual_choice(w.lp, ctx.layout, w.alpha, bland, ctx.tol)
   out = jnp.where(dc.done, _STOP, jnp.where(dc.fail, _C2, _RUN)).astype(jnp.int32)
-  return w._replace(lp=simplex.apply(w.lp, dc.r, dc.j, dc.found), out=out, n_pivots=w.n_pivots + dc.found,
+  return w._replace(lp=simplex.apply(w.lp, dc.r, dc.j, dc.found, layout=ctx.layout), out=out,
+                    n_pivots=w.n_pivots + dc.found,
                     degen=jnp.where(dc.degenerate, w.degen + 1, 0), n_iter=w.n_iter + 1)
 
 
 def _run_repair(w: _Walk, ctx: _Ctx, cap) -> _Walk:
-  body = jax.vmap(functools.partial(_repair_body, ctx=ctx))
-  w = _masked_while(body, w, lambda c: c.out == _RUN, cap, (), ctx.compact)
+  w = _loop(_repair_body, w, lambda c: c.out == _RUN, cap, (), ctx)
   return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
 
 
@@ -828,6 +844,11 @@ def _checked(com, com_vel, contacts: Optional[Contacts], mass, gravity, config: 
     raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
   if config.compact not in (None, 0) and not (isinstance(config.compact, int) and config.compact >= 2):
     raise ValueError(f"Config.compact must be None (auto), 0 (off) or a factor >= 2, got {config.compact!r}")
+  k = config.kernel_block
+  if k is not None and not (isinstance(k, int) and k >= 0 and k & (k - 1) == 0):
+    raise ValueError(f"Config.kernel_block must be None (auto), 0 (off) or a power of two, got {k!r}")
+  if not (isinstance(config.kernel_warps, int) and config.kernel_warps >= 1):
+    raise ValueError(f"Config.kernel_warps must be an int >= 1, got {config.kernel_warps!r}")
   # Only metadata here (dtypes, shapes) and no eager jnp op, each of which is a
   # dispatch of its own (these checks and casts cost 450 us per call eagerly,
   # more than the engine at batch 1): jax arrays are cast inside the jitted

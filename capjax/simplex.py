@@ -54,6 +54,12 @@ class Layout(NamedTuple):
 
   n_lam: int
   n_rows: int = N_ROWS
+  # Columns the tableau is padded to (0: none). A padded tableau is a loop
+  # kernel's (capjax/_kernel_loop.py): Triton takes only power-of-two shapes
+  # and no gathers, so its zero columns ride along (no pricing selects them,
+  # no pivot changes them), its basis has a (dead) entry for each cost row too,
+  # and every read below is a one-hot sum instead of an index.
+  width: int = 0
 
   @property
   def col_t(self) -> int:
@@ -73,7 +79,11 @@ class Layout(NamedTuple):
 
   @property
   def n_cols(self) -> int:
-    return self.n_lam + 3 + self.n_rows
+    return max(self.width, self.n_lam + 3 + self.n_rows)
+
+  @property
+  def padded(self) -> bool:
+    return self.width > 0
 
   @property
   def row_d1(self) -> int:  # phase-1 reduced costs
@@ -131,10 +141,46 @@ def _on_cpu(two_pass, one_pass):
   return two_pass if jax.default_backend() == "cpu" else one_pass
 
 
-def argmin(x) -> jax.Array:
-  """``jnp.argmin(x, axis=-1)`` as int32 (the first index on ties), by two plain reductions on the CPU."""
-  return _on_cpu(lambda x: _index_of(x, jnp.min(x, axis=-1, keepdims=True)),
-                 lambda x: jnp.argmin(x, axis=-1).astype(jnp.int32))(x)
+def argmin(x, two_pass: bool = False) -> jax.Array:
+  """``jnp.argmin(x, axis=-1)`` as int32 (the first index on ties), by two plain reductions on the CPU.
+
+  ``two_pass``: the two reductions everywhere (a padded layout's: they lower to Triton).
+  """
+  two = lambda x: _index_of(x, jnp.min(x, axis=-1, keepdims=True))
+  return two(x) if two_pass else _on_cpu(two, lambda x: jnp.argmin(x, axis=-1).astype(jnp.int32))(x)
+
+
+def _any(mask, layout: Layout) -> jax.Array:
+  """``jnp.any(mask)``; for a padded layout as a ``max`` over int32 (Triton has no boolean reductions)."""
+  return jnp.max(mask.astype(jnp.int32)) > 0 if layout.padded else jnp.any(mask)
+
+
+def _at(v, i, layout: Layout) -> jax.Array:
+  """``v[i]`` (``i`` a traced index); for a padded layout a one-hot sum (exact: one nonzero term)."""
+  if not layout.padded:
+    return v[i]
+  return jnp.sum(jnp.where(jnp.arange(v.shape[-1]) == i, v, jnp.zeros((), v.dtype)))
+
+
+def _col(T, j, layout: Layout) -> jax.Array:
+  """Column ``j`` of the constraint rows: ``(n_rows,)``, or for a padded layout ``(rows of T,)`` (one-hot)."""
+  if not layout.padded:
+    return T[:layout.n_rows, j]
+  return jnp.sum(jnp.where(jnp.arange(T.shape[1])[None, :] == j, T, 0.0), axis=1)
+
+
+def _row(T, r, layout: Layout) -> jax.Array:
+  """Row ``r`` of ``T``: ``(n_cols,)``; for a padded layout by a one-hot sum."""
+  if not layout.padded:
+    return T[r]
+  return jnp.sum(jnp.where(jnp.arange(T.shape[0])[:, None] == r, T, 0.0), axis=0)
+
+
+def _not_t(lp: "LP", layout: Layout) -> jax.Array:
+  """Which basis rows are constraints other than ``t``'s (a padded basis also has an entry per cost row)."""
+  rows = jnp.arange(lp.basis.shape[-1])
+  not_t = ~(lp.has_t & (rows == lp.t_row))
+  return not_t & (rows < layout.n_rows) if layout.padded else not_t
 
 
 def argmax(x) -> jax.Array:
@@ -167,7 +213,8 @@ def _reads_done(do, after):
   return do
 
 
-def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True, row_scale=None, after=()) -> jax.Array:
+def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True, row_scale=None, after=(),
+          layout: Layout | None = None) -> jax.Array:
   """Gauss-Jordan pivot of the whole tableau on element ``(r, j)`` (a no-op where ``do`` is False).
 
   One fused pass over ``T``: the pivot column and row are read by indexing, and
@@ -175,22 +222,28 @@ def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True, row_scale=None, aft
   ``row_scale`` (``(rows,)``, optional) multiplies the rows first, within the
   same pass, so that pivoting a re-signed tableau needs no copy of it.
   ``after``: arrays (any pytree) computed from ``T`` that the pivot must wait
-  for, so that it can overwrite ``T`` in place (see ``_reads_done``).
+  for, so that it can overwrite ``T`` in place (see ``_reads_done``; not for a
+  padded ``layout``, whose kernel keeps ``T`` on chip and has no such copy).
   """
   if row_scale is not None:
     T = T * row_scale[:, None]
-  col = T[:, j]
-  prow = T[r, :]
-  p = col[r]
-  ok = _reads_done(jnp.asarray(do), after) & (p != 0)
+  if layout is not None and layout.padded:
+    col = _col(T, j, layout)  # every row, the cost rows too
+    prow, p = _row(T, r, layout), _at(col, r, layout)
+    ok = jnp.asarray(do) & (p != 0)
+  else:
+    col = T[:, j]
+    prow = T[r, :]
+    p = col[r]
+    ok = _reads_done(jnp.asarray(do), after) & (p != 0)
   scale = jnp.where(ok, 1.0 / jnp.where(p == 0, 1.0, p), 0.0)
   er = (jnp.arange(T.shape[0]) == r).astype(T.dtype)
   return T - jnp.outer(col - er, prow * scale)
 
 
 def rhs(T: jax.Array, layout: Layout, theta: jax.Array) -> jax.Array:
-  """Basic values ``x_B(theta) = B^-1 (b0 + theta b1)``, ``(6,)``."""
-  return T[:layout.n_rows, layout.col_rhs0] + theta * T[:layout.n_rows, layout.col_rhs1]
+  """Basic values ``x_B(theta) = B^-1 (b0 + theta b1)``, ``(6,)`` (padded: one per row of ``T``)."""
+  return _col(T, layout.col_rhs0, layout) + theta * _col(T, layout.col_rhs1, layout)
 
 
 def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
@@ -267,7 +320,7 @@ def pivot_tol(v, cand, tol):
   return jnp.maximum(tol, 100.0 * tol * jnp.max(jnp.where(cand, jnp.abs(v), 0.0)))
 
 
-def _pick(cand, dantzig, bland_order, bland):
+def _pick(cand, dantzig, bland_order, bland, two_pass=False):
   """The first index of the smallest ``dantzig`` key among ``cand``, or of the smallest ``bland_order`` where ``bland``.
 
   One reduction serves both pivoting rules: the key is chosen per state before
@@ -276,10 +329,10 @@ def _pick(cand, dantzig, bland_order, bland):
   no candidate it returns 0, as ``argmin`` of all ``inf`` does.
   """
   key = jnp.where(bland, jnp.asarray(bland_order, dantzig.dtype), dantzig)
-  return argmin(jnp.where(cand, key, jnp.inf))
+  return argmin(jnp.where(cand, key, jnp.inf), two_pass)
 
 
-def _min_ratio(ratio, cand, magnitude, order, bland, tol):
+def _min_ratio(ratio, cand, magnitude, order, bland, tol, two_pass=False):
   """The ratio test: the smallest ``ratio`` among ``cand``, and its index.
 
   Ties (within ``tol``) go to the largest pivot ``magnitude`` (numerically
@@ -289,7 +342,7 @@ def _min_ratio(ratio, cand, magnitude, order, bland, tol):
   ratio = jnp.where(cand, ratio, jnp.inf)
   rmin = jnp.min(ratio)
   ties = cand & (ratio <= rmin + tol)
-  return _pick(ties, -magnitude, order, bland), rmin
+  return _pick(ties, -magnitude, order, bland, two_pass), rmin
 
 
 def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol, price=None) -> Choice:
@@ -301,15 +354,15 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol, price=None)
   steepest edge through it: docs/benchmarks.md, item 15.)
   """
   T = lp.T
-  d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
+  pad = layout.padded
+  d = jnp.where(phase1, _row(T, layout.row_d1, layout), _row(T, layout.row_d2, layout))
   elig = layout.is_lam() & (d < -tol)
-  any_in = jnp.any(elig)
+  any_in = _any(elig, layout)
   key = d if price is None else price(T, d)
-  j = _pick(elig, key, jnp.arange(d.shape[-1]), bland)  # Bland: the first eligible column
-  col = T[:layout.n_rows, j]
+  j = _pick(elig, key, jnp.arange(d.shape[-1]), bland, pad)  # Bland: the first eligible column
+  col = _col(T, j, layout)
   x = jnp.maximum(rhs(T, layout, theta), 0.0)
-  rows = jnp.arange(layout.n_rows)
-  not_t = ~(lp.has_t & (rows == lp.t_row))
+  not_t = _not_t(lp, layout)
   art_basic = layout.is_art_index(lp.basis)
   ptol = pivot_tol(col, not_t, tol)
   # A zero-valued artificial blocks in either direction: it must stay at 0.
@@ -317,8 +370,8 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol, price=None)
   pos = col > ptol
   cand = not_t & (pos | art_zero_block)
   ratio = jnp.where(art_zero_block, 0.0, x / jnp.where(pos, col, 1.0))
-  r, rmin = _min_ratio(ratio, cand, jnp.abs(col), lp.basis, bland, tol)
-  any_out = jnp.any(cand)
+  r, rmin = _min_ratio(ratio, cand, jnp.abs(col), lp.basis, bland, tol, pad)
+  any_out = _any(cand, layout)
   return Choice(
       found=any_in & any_out,
       r=r,
@@ -337,11 +390,11 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   if it is nonzero at ``theta + eps``; it must move back to 0 from either side.
   """
   T = lp.T
-  x0 = T[:layout.n_rows, layout.col_rhs0]
-  x1 = T[:layout.n_rows, layout.col_rhs1]
+  pad = layout.padded
+  x0 = _col(T, layout.col_rhs0, layout)
+  x1 = _col(T, layout.col_rhs1, layout)
   x = x0 + theta * x1
-  rows = jnp.arange(layout.n_rows)
-  not_t = ~(lp.has_t & (rows == lp.t_row))
+  not_t = _not_t(lp, layout)
   art = layout.is_art_index(lp.basis)
   now_neg = x < -tol
   # Decreasing and blocking within a few ulps of theta (zero now, in
@@ -359,14 +412,14 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   lead = jnp.where(jnp.abs(x) > tol, x, x1)
   s = jnp.where(art & (lead > 0), -1.0, 1.0).astype(T.dtype)
   score = jnp.where(now_neg | (art & (jnp.abs(x) > tol)), 1.0 + jnp.abs(x), jnp.abs(x1) / (1.0 + jnp.abs(x1)))
-  r = _pick(violated, -score, lp.basis, bland)
-  any_out = jnp.any(violated)
-  row = T[r] * s[r]
-  d = jnp.maximum(T[layout.row_d2], 0.0)
+  r = _pick(violated, -score, lp.basis, bland, pad)
+  any_out = _any(violated, layout)
+  row = _row(T, r, layout) * _at(s, r, layout)
+  d = jnp.maximum(_row(T, layout.row_d2, layout), 0.0)
   elig = layout.is_lam() & (row < -pivot_tol(row, layout.is_lam(), tol))
   ratio = d / jnp.where(elig, -row, 1.0)
-  j, rmin = _min_ratio(ratio, elig, jnp.abs(row), jnp.arange(layout.n_cols), bland, tol)
-  any_in = jnp.any(elig)
+  j, rmin = _min_ratio(ratio, elig, jnp.abs(row), jnp.arange(layout.n_cols), bland, tol, pad)
+  any_in = _any(elig, layout)
   return Choice(
       found=any_out & any_in,
       r=r,
@@ -377,9 +430,10 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   )
 
 
-def apply(lp: LP, choice_r, choice_j, do, row_scale=None, after=()) -> LP:
-  """Pivots where ``do`` holds and records the new basic column (``row_scale``, ``after``: as in :func:`pivot`)."""
-  T = pivot(lp.T, choice_r, choice_j, do, row_scale, after)
+def apply(lp: LP, choice_r, choice_j, do, row_scale=None, after=(), layout: Layout | None = None) -> LP:
+  """Pivots where ``do`` holds and records the new basic column (``row_scale``, ``after``, ``layout``: as in
+  :func:`pivot`)."""
+  T = pivot(lp.T, choice_r, choice_j, do, row_scale, after, layout)
   basis = jnp.where(do & (jnp.arange(lp.basis.shape[0]) == choice_r), choice_j, lp.basis).astype(jnp.int32)
   return lp._replace(T=T, basis=basis)
 
@@ -387,11 +441,16 @@ def apply(lp: LP, choice_r, choice_j, do, row_scale=None, after=()) -> LP:
 def phase1_infeasibility(lp: LP, layout: Layout, theta) -> jax.Array:
   """Sum of the basic artificials' values (0 iff the basis is feasible)."""
   x = rhs(lp.T, layout, theta)
-  return jnp.sum(jnp.where(layout.is_art_index(lp.basis), jnp.abs(x), 0.0))
+  art = layout.is_art_index(lp.basis)
+  if layout.padded:
+    art = art & (jnp.arange(lp.basis.shape[-1]) < layout.n_rows)
+  return jnp.sum(jnp.where(art, jnp.abs(x), 0.0))
 
 
 def t_value(lp: LP, layout: Layout):
   """``(beta, gamma)`` with ``t* = beta + gamma * theta`` on the current basis."""
+  if layout.padded:
+    return tuple(_at(_col(lp.T, c, layout), lp.t_row, layout) for c in (layout.col_rhs0, layout.col_rhs1))
   return lp.T[lp.t_row, layout.col_rhs0], lp.T[lp.t_row, layout.col_rhs1]
 
 
@@ -402,17 +461,17 @@ def piece_end(lp: LP, layout: Layout, theta, tol, max_theta):
   hits 0 (eq. 29), and the blocking row (``-1`` if none: ``max_theta``).
   """
   T = lp.T
-  x0 = T[:layout.n_rows, layout.col_rhs0]
-  x1 = T[:layout.n_rows, layout.col_rhs1]
-  rows = jnp.arange(layout.n_rows)
-  not_t = ~(lp.has_t & (rows == lp.t_row))
+  x0 = _col(T, layout.col_rhs0, layout)
+  x1 = _col(T, layout.col_rhs1, layout)
+  not_t = _not_t(lp, layout)
   art = layout.is_art_index(lp.basis)
   dec = not_t & jnp.where(art, jnp.abs(x1) > tol, x1 < -tol)
   hit = jnp.where(art, theta, -x0 / jnp.where(dec, x1, -1.0))
   hit = jnp.where(dec, jnp.maximum(hit, theta), jnp.inf)
-  row = argmin(hit)
+  row = argmin(hit, layout.padded)
   end = jnp.min(hit)
-  return jnp.minimum(end, max_theta), jnp.where(jnp.isfinite(end), row, -1)
+  # end >= theta or inf (or NaN): "< inf" is isfinite there, and lowers to Triton.
+  return jnp.minimum(end, max_theta), jnp.where(end < jnp.inf, row, -1)
 
 
 # Outcomes of solve().

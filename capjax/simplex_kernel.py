@@ -8,7 +8,8 @@ same loop with each block of LPs held on chip (registers) from the first pivot
 to the last: the batch is read once and written once (the *I/O* bound), the
 question being how much of the difference between the two bounds a GPU shows.
 
-It is a prototype for a kernel of the engine's walk (issue 7), not part of
+It was the prototype for the engine's loop kernels (``capjax/_kernel_loop.py``,
+which run the engine's own bodies on padded tableaux) and is not part of
 :func:`capjax.capturability`: it solves the non-parametric LPs of
 :func:`simplex.solve` (``theta = 0``), with the same pricing, ratio test,
 tie-breaks, Bland switch and statuses, so its results equal ``simplex.solve``'s

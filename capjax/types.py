@@ -218,8 +218,9 @@ class Config:
       batches of 1e3-1e5 on the 2-core CPU, ``docs/benchmarks.md`` item 18) and
       on accelerators (which want wide batches) the largest power of two up to
       2**20 whose states take at most 7 GB (:meth:`bytes_per_state`): for two
-      feet (8 points) 2**20 in float32 and 2**19 in float64, fewer with more
-      points or a flywheel.
+      feet (8 points) 2**19 in float32 (2**20 with XLA loops, whose states
+      take half the memory of the kernels', ``kernel_block``) and in float64,
+      fewer with more points or a flywheel.
     angular_momentum_rate_max: beyond the paper: a bound [N m] on each
       component of the rate of change of the centroidal angular momentum
       while the CoM decelerates (a flywheel, the extension the paper's
@@ -243,6 +244,19 @@ class Config:
       the compilation within a few calls) and of at least 2**18 states on
       accelerators (measured at 1e6 only; a one-off call there pays more in
       compilation than it saves: pass 0), else off.
+    kernel_block: 0: each stage's loop is an XLA ``while_loop`` over the
+      chunk. A power of two ``k``: each loop runs as one Pallas kernel in
+      which every ``k`` states iterate on chip until those ``k`` are done
+      (no tail to compact; ``compact`` is then unused). The same steps and
+      results as the XLA loops, up to rounding (the kernel's reads are
+      one-hot sums; on an H200 they were bitwise equal). Made for GPUs
+      (Triton); elsewhere it runs in Pallas's interpret mode, which is slow
+      (for tests). Not with a flywheel (its 7-row tableau has no
+      power-of-two shape): such states use XLA loops. ``None`` (default): 1
+      for float32 on a GPU (2.1-2.4x the XLA loops' states/s on one H200 at
+      batch 1e6), else 0 (in float64 the kernels were not faster there);
+      ``docs/benchmarks.md`` item 23.
+    kernel_warps: Triton warps per kernel instance (1 was the fastest of 1-4).
 
   The defaults are the ones tests and benchmarks use.
   """
@@ -258,6 +272,17 @@ class Config:
   chunk_size: Optional[int] = None
   angular_momentum_rate_max: float = 0.0
   compact: Optional[int] = None
+  kernel_block: Optional[int] = None
+  kernel_warps: int = 1
+
+  def kernel(self, dtype: Any, backend: Optional[str] = None) -> int:
+    """The ``kernel_block`` in force for states in ``dtype`` (0: XLA loops); ``backend`` as for :meth:`chunk`."""
+    if self.angular_momentum_rate_max > 0:
+      return 0
+    if self.kernel_block is not None:
+      return self.kernel_block
+    gpu = (backend or jax.default_backend()) == "gpu"
+    return 1 if gpu and jnp.dtype(dtype) == jnp.float32 else 0
 
   def compact_sizes(self, chunk: int, total: Optional[int] = None) -> tuple:
     """Sub-batch sizes for the loops' tails in a chunk of ``chunk`` states (of ``total`` in the call)."""
@@ -267,16 +292,19 @@ class Config:
       k = 4 if (total or chunk) >= start else 0
     return tuple(chunk // k ** i for i in (1, 2) if k >= 2 and chunk // k ** i >= 8)
 
-  def bytes_per_state(self, dtype: Any, k: int) -> int:
+  def bytes_per_state(self, dtype: Any, k: int, kernel: bool = False) -> int:
     """Device memory [bytes] per state of a forward call with ``k`` contact points, in ``dtype``.
 
     The compiled chunk's arguments, outputs and temporaries (the tableaux of the
     states in flight), as XLA's buffer assignment gives them (measured on the
     CPU, ``scripts/memory.py``); a batch of ``n`` states in chunks of ``m``
     needs about ``m * bytes_per_state`` plus its own inputs and outputs.
+    ``kernel``: the loops run as kernels (:meth:`kernel`), whose padded copies
+    of the carry double it (on an H200: 11,265 B per float32 state of two
+    feet against 5,706 with XLA loops, ``docs/benchmarks.md`` item 23).
     """
     a, b, c = _BYTES_PER_STATE[self.angular_momentum_rate_max > 0]
-    return jnp.dtype(dtype).itemsize * (a * k + b) + c
+    return (2 if kernel else 1) * (jnp.dtype(dtype).itemsize * (a * k + b) + c)
 
   def chunk(self, dtype: Any = None, k: Optional[int] = None, backend: Optional[str] = None) -> int:
     """The chunk size in force for states in ``dtype`` with ``k`` contact points.
@@ -291,7 +319,8 @@ class Config:
       return 1024
     chunk = 1 << 20
     if dtype is not None and k is not None:
-      while chunk > 1024 and chunk * self.bytes_per_state(dtype, k) > _ACCELERATOR_CHUNK_BYTES:
+      size = self.bytes_per_state(dtype, k, self.kernel(dtype, backend) > 0)
+      while chunk > 1024 and chunk * size > _ACCELERATOR_CHUNK_BYTES:
         chunk //= 2
     return chunk
 

@@ -1,6 +1,6 @@
 """Float32 against float64 labels on random stances, on whatever device JAX uses.
 
-    python scripts/check_float32.py [--n 2000]
+    python scripts/check_float32.py [--n 2000] [--settings 2c 2 3 4]
 
 Prints, per setting, the label and status agreement of float32 with float64 on
 ``n`` distinct random states, and the states that hit a loop cap.
@@ -25,10 +25,12 @@ SETTINGS = {"2c": (2, True), "2": (2, False), "3": (3, False), "4": (4, False)}
 def main():
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--n", type=int, default=2000)
+  p.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
   args = p.parse_args()
   print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
   print(f"{'setting':8} {'n':>6} {'labels':>8} {'statuses':>9} {'max_iter f32/f64':>17}")
-  for name, (k, cop) in SETTINGS.items():
+  for name in args.settings:
+    k, cop = SETTINGS[name]
     st = scenarios.random_multi_contact(jax.random.PRNGKey(7 + k + 10 * cop), args.n, k, coplanar=cop)
     r64 = capjax.capturability(st)
     f32 = lambda x: jnp.asarray(x, jnp.float32)

@@ -41,7 +41,7 @@ _PROGRESS = os.environ.get("CAPJAX_TEST_PROGRESS")
 # default hand out the files with the most tests first (the 201 cheap ones of
 # test_simplex.py, and test_gradients.py's 11 among the last): pytest_configure
 # turns that off.
-HEAVY_FIRST = ("test_gradients.py", "test_balance.py", "test_capturability.py", "test_api.py",
+HEAVY_FIRST = ("test_gradients.py", "test_balance.py", "test_capturability.py", "test_api.py", "test_kernel_loop.py",
                "test_paper_experiment.py", "test_notebooks.py", "test_cli.py", "test_stress.py",
                "test_paper_analysis.py", "test_mjx.py", "test_degenerate.py", "test_rl.py")
 

@@ -128,10 +128,12 @@ def test_chunks_bound_device_memory():
     config = capjax.Config(angular_momentum_rate_max=flywheel)
     for dtype in (jnp.float32, jnp.float64):
       for k in range(1, 65):
-        chunk, size = config.chunk(dtype, k, backend="gpu"), config.bytes_per_state(dtype, k)
+        kernel = config.kernel(dtype, "gpu") > 0  # the loops as kernels hold twice as much per state
+        chunk, size = config.chunk(dtype, k, backend="gpu"), config.bytes_per_state(dtype, k, kernel)
         assert chunk * size <= 7e9 and (chunk == 1 << 20 or 2 * chunk * size > 7e9)
   two_feet = capjax.Config()
-  assert two_feet.chunk(jnp.float32, 8, backend="gpu") == 1 << 20  # issue 7's 1e6 states in one chunk
+  assert two_feet.chunk(jnp.float32, 8, backend="gpu") == 1 << 19  # kernels: 1e6 states in 2 chunks
+  assert capjax.Config(kernel_block=0).chunk(jnp.float32, 8, backend="gpu") == 1 << 20  # XLA loops: in one
   assert two_feet.chunk(jnp.float64, 8, backend="gpu") == 1 << 19
   assert two_feet.chunk(backend="gpu") == 1 << 20 and two_feet.chunk(jnp.float64, 8, backend="cpu") == 1024
   assert capjax.Config(chunk_size=3000).chunk(jnp.float64, 64, backend="gpu") == 3000

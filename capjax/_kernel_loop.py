@@ -1,0 +1,117 @@
+"""The engine's per-state loops as one Pallas kernel each (``Config.kernel_block``).
+
+An XLA ``while_loop`` over a batch keeps its carry (every state's tableau and
+walk) in device memory, so each iteration reads and writes all of it; and it
+runs every lane until the batch's slowest state is done. Here the same loop,
+with the same body, runs inside a ``pallas_call``: each kernel instance loads
+``block`` states, iterates on them on chip until all of its own are done, and
+writes them back once (docs/benchmarks.md, items 8 and 14: the *carry* and
+*I/O* bounds, and the LP solve's kernel that measured the difference).
+
+On a GPU it lowers through Triton, which takes only power-of-two shapes and no
+gathers: every carried array is padded to power-of-two dimensions with zeros
+(the loop's body must be built for that: ``simplex.Layout(width=...)``, whose
+reads are one-hot sums) and the batch to a multiple of ``block`` with copies of
+its last state; booleans travel as int32. Elsewhere it runs in Pallas's
+interpret mode (the kernel evaluated by XLA: the same results, slowly; for
+tests). The loop stops when no lane of the block runs, tested in the loop's
+condition (carrying that test from the body crashed Triton's compiler, item 14).
+"""
+
+from __future__ import annotations
+
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+
+def pow2(n: int) -> int:
+  """The smallest power of two ``>= n``."""
+  return 1 << max(0, (int(n) - 1).bit_length())
+
+
+def _interpret() -> bool:
+  """Whether kernels run in interpret mode when not told: off a GPU (tests patch this to lower for one)."""
+  return jax.default_backend() != "gpu"
+
+
+def _padded_shape(shape, Bp):
+  return (Bp,) + tuple(pow2(d) for d in shape[1:])
+
+
+def _pad(x, Bp):
+  """``x`` ``(B, ...)`` padded to ``_padded_shape``: copies of the last state, then zeros; bool as int32."""
+  x = jnp.asarray(x)
+  if x.dtype == jnp.bool_:
+    x = x.astype(jnp.int32)
+  B = x.shape[0]
+  x = jnp.concatenate([x, jnp.broadcast_to(x[-1:], (Bp - B,) + x.shape[1:])]) if Bp > B else x
+  return jnp.pad(x, [(0, 0)] + [(0, pow2(d) - d) for d in x.shape[1:]])
+
+
+def masked_while(body, carry, running, cap, args=(), *, block: int, num_warps: int = 1, interpret=None):
+  """``capturability._masked_while`` without compaction, as one Pallas kernel over blocks of states.
+
+  Args:
+    body: ``body(carry, *args) -> carry``, vmapped over the batch, written for
+      the padded shapes (see the module docstring): the padding starts as
+      zeros, and the body must leave it inert (as the simplex's pivots leave
+      zero columns zero) or never read it.
+    carry: a pytree of ``(B, ...)`` arrays with an ``n_iter`` field.
+    running: ``running(carry) -> (B,)`` bool, the states whose loop goes on.
+    cap: iterations at most per state (``n_iter < cap``).
+    args: a pytree of ``(B, ...)`` arrays passed to ``body``, not carried.
+    block: states per kernel instance (a power of two).
+    num_warps: Triton warps per instance.
+    interpret: Pallas's interpret mode; ``None``: when the default backend is not a GPU.
+
+  Returns:
+    The final carry, with the input's shapes and dtypes.
+  """
+  if block < 1 or block & (block - 1):
+    raise ValueError(f"block must be a power of two, got {block}")
+  if interpret is None:
+    interpret = _interpret()
+  c_leaves, c_def = jax.tree_util.tree_flatten(carry)
+  a_leaves, a_def = jax.tree_util.tree_flatten(args)
+  leaves = [jnp.asarray(x) for x in c_leaves + a_leaves]
+  B = leaves[0].shape[0]
+  Bp = -(-B // block) * block
+  n_c = len(c_leaves)
+  shapes = [_padded_shape(x.shape, Bp) for x in leaves]
+
+  def kernel(*refs):
+    ins, outs = refs[:len(leaves)], refs[len(leaves):]
+    vals = [r[...] != 0 if x.dtype == jnp.bool_ else r[...] for r, x in zip(ins, leaves)]
+    c = jax.tree_util.tree_unflatten(c_def, vals[:n_c])
+    a = jax.tree_util.tree_unflatten(a_def, vals[n_c:])
+    live = lambda c: running(c) & (c.n_iter < cap)
+
+    def step(c):
+      on = live(c)
+      new = body(c, *a)
+      keep = jax.vmap(lambda o, x, y: jnp.where(o, x, y))
+      return jax.tree_util.tree_map(lambda x, y: keep(on, x, y), new, c)
+
+    c = jax.lax.while_loop(lambda c: jnp.max(live(c).astype(jnp.int32)) > 0, step, c)
+    for r, x in zip(outs, jax.tree_util.tree_leaves(c)):
+      r[...] = x.astype(r.dtype)
+
+  spec = lambda s: pl.BlockSpec((block,) + s[1:], lambda i, n=len(s): (i,) + (0,) * (n - 1))
+  out_dt = lambda x: jnp.int32 if x.dtype == jnp.bool_ else x.dtype
+  params = {}
+  if not interpret:
+    from jax.experimental.pallas import triton as pl_triton
+    params = dict(compiler_params=pl_triton.CompilerParams(num_warps=num_warps))
+  out = pl.pallas_call(
+      kernel,
+      out_shape=[jax.ShapeDtypeStruct(s, out_dt(x)) for s, x in zip(shapes[:n_c], leaves[:n_c])],
+      grid=(Bp // block,),
+      in_specs=[spec(s) for s in shapes],
+      out_specs=[spec(s) for s in shapes[:n_c]],
+      interpret=interpret,
+      **params,
+  )(*[_pad(x, Bp) for x in leaves])
+  crop = lambda y, x: y[tuple(slice(0, d) for d in x.shape)].astype(x.dtype)
+  return jax.tree_util.tree_unflatten(c_def, [crop(y, x) for y, x in zip(out, leaves[:n_c])])
