@@ -255,7 +255,9 @@ class Config:
       power-of-two shape): such states use XLA loops. ``None`` (default): 1
       for float32 on a GPU (2.1-2.4x the XLA loops' states/s on one H200 at
       batch 1e6), else 0 (in float64 the kernels were not faster there);
-      ``docs/benchmarks.md`` item 23.
+      ``docs/benchmarks.md`` item 23. Like the chunk, it follows JAX's
+      default backend when the engine is traced: a call placed on the CPU
+      while a GPU is the default backend needs ``kernel_block=0``.
     kernel_warps: Triton warps per kernel instance (1 was the fastest of 1-4).
 
   The defaults are the ones tests and benchmarks use.
