@@ -20,7 +20,6 @@ condition (carrying that test from the body crashed Triton's compiler, item 14).
 
 from __future__ import annotations
 
-
 import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl

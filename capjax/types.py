@@ -251,8 +251,8 @@ class Config:
       results as the XLA loops, up to rounding (the kernel's reads are
       one-hot sums; on an H200 they were bitwise equal). Made for GPUs
       (Triton); elsewhere it runs in Pallas's interpret mode, which is slow
-      (for tests). Not with a flywheel (its 7-row tableau has no
-      power-of-two shape): such states use XLA loops. ``None`` (default): 1
+      (for tests). Not with a flywheel (its 7 rows, a 9-row tableau, have
+      no power-of-two shape): such states use XLA loops. ``None`` (default): 1
       for float32 on a GPU (2.1-2.4x the XLA loops' states/s on one H200 at
       batch 1e6), else 0 (in float64 the kernels were not faster there);
       ``docs/benchmarks.md`` item 23. Like the chunk, it follows JAX's

@@ -140,6 +140,20 @@ def test_engine_kernels_lower_to_triton(monkeypatch, dtype):
   assert text.count("__gpu$xla.gpu.triton") == 5
 
 
+def test_kernel_loops_under_vmap(monkeypatch):
+  """One state per call, vmapped (as an RL env step is): the kernels' batching gives the XLA loops' results."""
+  st = scenarios.random_multi_contact(jax.random.PRNGKey(4), 16, 2)
+  run = lambda cfg: jax.jit(jax.vmap(lambda s: capjax.capturability(s, config=cfg)))
+  want, got = run(XLA)(st), run(capjax.Config(kernel_block=1))(st)
+  np.testing.assert_array_equal(np.asarray(got.status), np.asarray(want.status))
+  np.testing.assert_allclose(np.asarray(got.margin), np.asarray(want.margin), rtol=1e-9, atol=1e-12)
+  # and the vmapped kernels lower to Triton calls for a GPU (a new Config: capturability's cache has the others)
+  monkeypatch.setattr(_kernel_loop, "_interpret", lambda: False)
+  spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), st)
+  text = run(capjax.Config(kernel_block=1, kernel_warps=2)).trace(spec).lower(lowering_platforms=("cuda",)).as_text()
+  assert text.count("__gpu$xla.gpu.triton") == 5
+
+
 def test_kernel_config():
   cfg = capjax.Config()
   assert cfg.kernel(jnp.float32, "gpu") == 1
