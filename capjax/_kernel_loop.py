@@ -49,18 +49,21 @@ def _pad(x, Bp):
   return jnp.pad(x, [(0, 0)] + [(0, pow2(d) - d) for d in x.shape[1:]])
 
 
-def masked_while(body, carry, running, cap, args=(), *, block: int, num_warps: int = 1, interpret=None):
-  """``capturability._masked_while`` without compaction, as one Pallas kernel over blocks of states.
+def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, interpret=None):
+  """``while any(live(carry)): carry = step(carry, *args)``, as one Pallas kernel over blocks of states.
+
+  ``capturability._masked_while`` without compaction: each block loops until
+  its own states are done.
 
   Args:
-    body: ``body(carry, *args) -> carry``, vmapped over the batch, written for
-      the padded shapes (see the module docstring): the padding starts as
-      zeros, and the body must leave it inert (as the simplex's pivots leave
-      zero columns zero) or never read it.
-    carry: a pytree of ``(B, ...)`` arrays with an ``n_iter`` field.
-    running: ``running(carry) -> (B,)`` bool, the states whose loop goes on.
-    cap: iterations at most per state (``n_iter < cap``).
-    args: a pytree of ``(B, ...)`` arrays passed to ``body``, not carried.
+    live: ``live(carry) -> (B,)`` bool, the states whose loop goes on.
+    step: ``step(carry, *args) -> carry``, one iteration (vmapped over the
+      batch) that only the live states take, written for the padded shapes
+      (see the module docstring): the padding starts as zeros, and the step
+      must leave it inert (as the simplex's pivots leave zero columns zero)
+      or never read it. ``capturability._masked_step`` builds both.
+    carry: a pytree of ``(B, ...)`` arrays.
+    args: a pytree of ``(B, ...)`` arrays passed to ``step``, not carried.
     block: states per kernel instance (a power of two).
     num_warps: Triton warps per instance.
     interpret: Pallas's interpret mode; ``None``: when the default backend is not a GPU.
@@ -85,15 +88,7 @@ def masked_while(body, carry, running, cap, args=(), *, block: int, num_warps: i
     vals = [r[...] != 0 if x.dtype == jnp.bool_ else r[...] for r, x in zip(ins, leaves)]
     c = jax.tree_util.tree_unflatten(c_def, vals[:n_c])
     a = jax.tree_util.tree_unflatten(a_def, vals[n_c:])
-    live = lambda c: running(c) & (c.n_iter < cap)
-
-    def step(c):
-      on = live(c)
-      new = body(c, *a)
-      keep = jax.vmap(lambda o, x, y: jnp.where(o, x, y))
-      return jax.tree_util.tree_map(lambda x, y: keep(on, x, y), new, c)
-
-    c = jax.lax.while_loop(lambda c: jnp.max(live(c).astype(jnp.int32)) > 0, step, c)
+    c = jax.lax.while_loop(lambda c: jnp.max(live(c).astype(jnp.int32)) > 0, lambda c: step(c, *a), c)
     for r, x in zip(outs, jax.tree_util.tree_leaves(c)):
       r[...] = x.astype(r.dtype)
 

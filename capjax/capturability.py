@@ -691,8 +691,27 @@ def _loop(body, carry, running, cap, args, ctx: _Ctx):
   if not ctx.kernel:
     return _masked_while(jax.vmap(functools.partial(body, ctx=ctx)), carry, running, cap, args, ctx.compact)
   padded = ctx._replace(layout=ctx.layout._replace(width=_kernel_loop.pow2(ctx.layout.n_cols)))
-  return _kernel_loop.masked_while(jax.vmap(functools.partial(body, ctx=padded)), carry, running, cap, args,
-                                   block=ctx.kernel, num_warps=ctx.warps)
+  live, step = _masked_step(jax.vmap(functools.partial(body, ctx=padded)), running, cap)
+  return _kernel_loop.masked_while(live, step, carry, args, block=ctx.kernel, num_warps=ctx.warps)
+
+
+def _masked_step(body, running, cap):
+  """``(live, step)`` of a masked per-state loop, for ``_masked_while`` and its kernel alike.
+
+  ``live(carry)``: the states that go on (``running`` and under ``cap``
+  iterations); ``step(carry, *args)``: one iteration of ``body`` (vmapped)
+  that only those states take.
+  """
+
+  def live(c):
+    return running(c) & (c.n_iter < cap)
+
+  def step(c, *args):
+    on = live(c)
+    keep = jax.vmap(lambda o, a, b: jnp.where(o, a, b))
+    return jax.tree_util.tree_map(lambda a, b: keep(on, a, b), body(c, *args), c)
+
+  return live, step
 
 
 def _masked_while(body, carry, running, cap, args=(), compact=()):
@@ -708,17 +727,10 @@ def _masked_while(body, carry, running, cap, args=(), compact=()):
   either way; only which lanes compute them changes.
   """
 
-  def live(c):
-    return running(c) & (c.n_iter < cap)
+  live, step = _masked_step(body, running, cap)
 
   def loop(c, until):
-    def step(c):
-      on = live(c)
-      new = body(c, *args)
-      keep = lambda a, b: jnp.where(on.reshape(on.shape + (1,) * (a.ndim - 1)), a, b)
-      return jax.tree_util.tree_map(keep, new, c)
-
-    return jax.lax.while_loop(lambda c: jnp.sum(live(c)) > until, step, c)
+    return jax.lax.while_loop(lambda c: jnp.sum(live(c)) > until, lambda c: step(c, *args), c)
 
   B = running(carry).shape[0]
   sizes = [k for k in compact if k < B]

@@ -1,10 +1,16 @@
-"""Helpers the scripts share: the CPU model, the machine line, a blocking timer, a docs section rewriter, run parts."""
+"""Helpers the scripts share: the CPU model, the machine line, a blocking timer, a profiler trace, a docs section
+rewriter, run parts."""
 
 from __future__ import annotations
 
+import glob
+import gzip
+import json
 import os
 import platform
 import re
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -35,6 +41,20 @@ def timed(fn):
   t0 = time.perf_counter()
   out = jax.block_until_ready(fn())
   return out, time.perf_counter() - t0
+
+
+def perfetto_events(run, keep_to=None) -> list:
+  """The events of a ``jax.profiler`` (Perfetto) trace of ``run()``; ``keep_to``: a folder to copy the trace to."""
+  with tempfile.TemporaryDirectory() as d:
+    with jax.profiler.trace(d, create_perfetto_trace=True):
+      run()
+    path = glob.glob(f"{d}/**/perfetto_trace.json.gz", recursive=True)[0]
+    if keep_to:
+      os.makedirs(keep_to, exist_ok=True)
+      shutil.copy(path, keep_to)
+    with gzip.open(path) as fh:
+      events = json.load(fh)
+  return events["traceEvents"] if isinstance(events, dict) else events
 
 
 def qp_stages(text: str):

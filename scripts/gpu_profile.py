@@ -11,12 +11,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import glob
-import gzip
-import json
-import os
-import shutil
-import tempfile
 import time
 
 import jax
@@ -26,7 +20,8 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 import capjax  # noqa: E402
-from gpu_quick import tiled  # noqa: E402  (scripts/ is on sys.path when run as a script)
+from _common import perfetto_events  # noqa: E402  (scripts/ is on sys.path when run as a script)
+from gpu_quick import tiled  # noqa: E402
 
 
 def main():
@@ -46,18 +41,15 @@ def main():
   fn = jax.jit(lambda com, vel, ct: capjax.capturability(com, vel, ct, config=config))
   for _ in range(3):
     jax.block_until_ready(fn(com, vel, ct))
-  with tempfile.TemporaryDirectory() as d:
-    with jax.profiler.trace(d, create_perfetto_trace=True):
-      t = time.perf_counter()
-      jax.block_until_ready(fn(com, vel, ct))
-      wall = time.perf_counter() - t
-    path = glob.glob(f"{d}/**/perfetto_trace.json.gz", recursive=True)[0]
-    if args.trace_out:
-      os.makedirs(args.trace_out, exist_ok=True)
-      shutil.copy(path, args.trace_out)
-    with gzip.open(path) as fh:
-      events = json.load(fh)
-  events = events["traceEvents"] if isinstance(events, dict) else events
+  wall = []
+
+  def call():
+    t = time.perf_counter()
+    jax.block_until_ready(fn(com, vel, ct))
+    wall.append(time.perf_counter() - t)
+
+  events = perfetto_events(call, args.trace_out)
+  wall = wall[0]
   names = {(e.get("pid"), e.get("tid")): e["args"].get("name", "") for e in events
            if e.get("ph") == "M" and e.get("name") == "thread_name"}
   procs = {e.get("pid"): e["args"].get("name", "") for e in events

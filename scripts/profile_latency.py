@@ -28,11 +28,7 @@ Prints markdown tables (the optimization log in ``docs/benchmarks.md`` quotes th
 from __future__ import annotations
 
 import argparse
-import glob
-import gzip
-import json
 import re
-import tempfile
 import statistics
 import sys
 import time
@@ -44,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine  # noqa: E402
+from _common import machine, perfetto_events  # noqa: E402
 
 import capjax  # noqa: E402
 
@@ -102,13 +98,7 @@ def thunks_per_call(fn, x, calls: int = 20) -> float:
   """
   for _ in range(3):
     jax.block_until_ready(fn(x))
-  with tempfile.TemporaryDirectory() as d:
-    with jax.profiler.trace(d, create_perfetto_trace=True):
-      for _ in range(calls):
-        jax.block_until_ready(fn(x))
-    with gzip.open(glob.glob(f"{d}/**/perfetto_trace.json.gz", recursive=True)[0]) as fh:
-      events = json.load(fh)
-  events = events["traceEvents"] if isinstance(events, dict) else events
+  events = perfetto_events(lambda: [jax.block_until_ready(fn(x)) for _ in range(calls)])
   keep = lambda n: not (n.startswith(("$", "end:", "while")) or "::" in n or n[:1].isupper())
   return sum(1 for e in events if e.get("ph") == "X" and keep(e["name"])) / calls
 

@@ -16,7 +16,7 @@ import pytest
 
 import capjax
 from capjax import Status, _kernel_loop, scenarios
-from capjax.capturability import _masked_while
+from capjax.capturability import _masked_step, _masked_while
 
 from test_gradients import _hanging, _pushed_towards_support
 
@@ -40,7 +40,7 @@ def _toy_loop(x, flag, block):
   c = C(x=x, flag=flag, n_iter=jnp.zeros(x.shape[0], jnp.int32))
   bound = (2.0 + jnp.arange(x.shape[0], dtype=x.dtype) % 3,)
   if block:
-    return _kernel_loop.masked_while(body, c, running, 40, bound, block=block)
+    return _kernel_loop.masked_while(*_masked_step(body, running, 40), c, bound, block=block)
   return _masked_while(body, c, running, 40, bound)
 
 
@@ -167,4 +167,4 @@ def test_kernel_config():
     with pytest.raises(ValueError, match="kernel"):
       capjax.capturability(st, config=capjax.Config(**bad))
   with pytest.raises(ValueError, match="power of two"):
-    _kernel_loop.masked_while(lambda c: c, None, None, 1, block=6)
+    _kernel_loop.masked_while(None, None, None, block=6)
