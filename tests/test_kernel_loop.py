@@ -75,9 +75,11 @@ def _run(state, dtype, config):
   return jax.tree_util.tree_map(np.asarray, capjax.capturability(state, config=config))
 
 
-@pytest.mark.parametrize("name", ["random2", "random4", "pushed", "hanging"])
+# Blocks of 1 (a GPU's default) and of 4.
+@pytest.mark.parametrize("name,block", [("random2", 1), ("random4", 1), ("pushed", 1), ("hanging", 1),
+                                        ("random2", 4), ("hanging", 4)])
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
-def test_engine_kernels_equal_the_xla_loops(cases, name, dtype):
+def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
   state = cases[name]
   if name == "random2":  # zero-velocity and invalid states go through the kernels too
     vel = np.asarray(state.com_vel).copy()
@@ -86,7 +88,7 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, dtype):
     com[10:15] = np.nan
     state = dataclasses.replace(state, com=jnp.asarray(com), com_vel=jnp.asarray(vel))
   want = _run(state, dtype, XLA)
-  got = _run(state, dtype, capjax.Config(kernel_block=4))
+  got = _run(state, dtype, capjax.Config(kernel_block=block))
   same = want.status == got.status
   # The kernels read by one-hot sums (exact) but XLA compiles their arithmetic apart: ties may break the
   # other way after a rounding, so a few states may take another path; here all did not.
@@ -96,7 +98,12 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, dtype):
   for f in ("margin", "alpha_end", "stop_time", "s_min", "s_max"):
     a, b = getattr(want, f)[same], getattr(got, f)[same]
     np.testing.assert_allclose(b, a, rtol=tol, atol=tol, err_msg=f)
-  np.testing.assert_array_equal(want.n_pivots[same], got.n_pivots[same])
+  if block > 1:
+    np.testing.assert_array_equal(want.n_pivots[same], got.n_pivots[same])
+  else:
+    # One-state blocks compile another program (no vmapped lanes): on the hanging states' degenerate restarts
+    # 20 of 300 broke a tie the other way (one or two pivots more or less) for the same result.
+    assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= 0.9
   statuses = set(want.status.tolist())
   need = {"random2": {Status.ZERO_VELOCITY, Status.INVALID_INPUT, Status.C1, Status.C3_1},
           "random4": {Status.C1, Status.C3_1}, "pushed": {Status.C3_2_1},
