@@ -91,7 +91,8 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
   got = _run(state, dtype, capjax.Config(kernel_block=block))
   same = want.status == got.status
   # The kernels read by one-hot sums (exact) but XLA compiles their arithmetic apart: ties may break the
-  # other way after a rounding, so a few states may take another path; here all did not.
+  # other way after a rounding, so a few states may take another path (another status, or other pivot
+  # counts for the same result: below).
   assert same.mean() >= 0.995, np.flatnonzero(~same)
   assert np.mean(want.capturable == got.capturable) >= 0.995
   tol = 1e-9 if dtype == jnp.float64 else 1e-4
@@ -102,7 +103,8 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
     np.testing.assert_array_equal(want.n_pivots[same], got.n_pivots[same])
   else:
     # One-state blocks compile another program (no vmapped lanes): on the hanging states' degenerate restarts
-    # 20 of 300 broke a tie the other way (one or two pivots more or less) for the same result.
+    # 20 (float64) and 12 (float32) of 300 broke a tie the other way (up to 2 and 3 pivots more or fewer)
+    # for the same status.
     assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= 0.9
   statuses = set(want.status.tolist())
   need = {"random2": {Status.ZERO_VELOCITY, Status.INVALID_INPUT, Status.C1, Status.C3_1},
