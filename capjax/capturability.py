@@ -685,14 +685,19 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
 def _loop(body, carry, running, cap, args, ctx: _Ctx):
   """``_masked_while`` of ``body(carry, *args, ctx=...)`` (per state), or its kernel (``ctx.kernel``).
 
-  The kernel's body works on padded shapes (``simplex.Layout.width``: one-hot
-  reads, the tableau's columns padded to a power of two).
+  The kernel's body works on the carry's LPs made narrow (``simplex.Layout.width``:
+  the lam columns padded to a power of two, one-hot reads), and they come back
+  widened into the tableaux they came from.
   """
   if not ctx.kernel:
     return _masked_while(jax.vmap(functools.partial(body, ctx=ctx)), carry, running, cap, args, ctx.compact)
-  padded = ctx._replace(layout=ctx.layout._replace(width=_kernel_loop.pow2(ctx.layout.n_cols)))
+  lay = ctx.layout
+  padded = ctx._replace(layout=lay._replace(width=_kernel_loop.pow2(lay.n_lam)))
   live, step = _masked_step(jax.vmap(functools.partial(body, ctx=padded)), running, cap)
-  return _kernel_loop.masked_while(live, step, carry, args, block=ctx.kernel, num_warps=ctx.warps)
+  is_lp = lambda x: isinstance(x, simplex.LP)
+  narrow = jax.tree_util.tree_map(lambda x: simplex.narrow(x, lay) if is_lp(x) else x, carry, is_leaf=is_lp)
+  out = _kernel_loop.masked_while(live, step, narrow, args, block=ctx.kernel, num_warps=ctx.warps)
+  return jax.tree_util.tree_map(lambda y, x: simplex.widen(y, x, lay) if is_lp(y) else y, out, carry, is_leaf=is_lp)
 
 
 def _masked_step(body, running, cap):

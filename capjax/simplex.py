@@ -54,11 +54,16 @@ class Layout(NamedTuple):
 
   n_lam: int
   n_rows: int = N_ROWS
-  # Columns the tableau is padded to (0: none). A padded tableau is a loop
-  # kernel's (capjax/_kernel_loop.py): Triton takes only power-of-two shapes
-  # and no gathers, so its zero columns ride along (no pricing selects them,
-  # no pivot changes them), its basis has a (dead) entry for each cost row too,
-  # and every read below is a one-hot sum instead of an index.
+  # Columns of a loop kernel's narrow tableau (capjax/_kernel_loop.py; 0: the
+  # full tableau). It holds only the lam columns, padded with zeros to `width`
+  # (a power of two: Triton takes no other shapes), and LP.rhs0 / LP.rhs1 hold
+  # B^-1 b0 and B^-1 b1 beside it. The loops need no other column: t never
+  # leaves the basis and the artificials never re-enter it (pricing reads lam
+  # columns only), and a pivot updates each column from that column alone.
+  # For two feet that is 8 x 32 instead of 8 x 64, and the basic values are
+  # read directly instead of by one-hot sums. Its basis has a (dead) entry for
+  # each cost row too, and every traced read below is a one-hot sum (Triton has
+  # no gathers).
   width: int = 0
 
   @property
@@ -78,8 +83,8 @@ class Layout(NamedTuple):
     return self.n_lam + 2 + self.n_rows
 
   @property
-  def n_cols(self) -> int:
-    return max(self.width, self.n_lam + 3 + self.n_rows)
+  def n_cols(self) -> int:  # columns of T
+    return self.width if self.width else self.n_lam + 3 + self.n_rows
 
   @property
   def padded(self) -> bool:
@@ -104,16 +109,42 @@ class LP(NamedTuple):
   """The simplex state of one LP.
 
   Attributes:
-    T: ``(m + 2, N + m + 3)`` tableau for ``m`` equality rows (see the module docstring; ``m = 6`` there).
-    basis: ``(m,)`` int32 column index basic in each row.
+    T: ``(m + 2, N + m + 3)`` tableau for ``m`` equality rows (see the module docstring; ``m = 6`` there), or
+      a narrow ``(m + 2, width)`` one of its lam columns (``Layout.width``).
+    basis: ``(m,)`` int32 column index basic in each row (of the full tableau's columns either way).
     t_row: int32 row where ``t`` is basic (meaningful only if ``has_t``).
     has_t: bool, ``t`` is in the basis (False when its column vanishes).
+    rhs0, rhs1: ``(m + 2,)`` ``B^-1 b0`` and ``B^-1 b1`` beside a narrow ``T``; None with the full one, whose
+      columns they are.
   """
 
   T: jax.Array
   basis: jax.Array
   t_row: jax.Array
   has_t: jax.Array
+  rhs0: jax.Array | None = None
+  rhs1: jax.Array | None = None
+
+
+def narrow(lp: LP, layout: Layout) -> LP:
+  """A full tableau's LP (any batch shape) as a narrow one: ``T``'s lam columns, the basic values apart.
+
+  The narrow ``T`` is not padded here (``_kernel_loop.masked_while`` pads it).
+  """
+  T = lp.T
+  return lp._replace(T=T[..., :layout.n_lam], rhs0=T[..., layout.col_rhs0], rhs1=T[..., layout.col_rhs1])
+
+
+def widen(lp: LP, full: LP, layout: Layout) -> LP:
+  """A narrow LP written back into the full tableau ``full`` that it came from (``narrow``).
+
+  ``t``'s and the artificials' columns are left as they were in ``full``,
+  stale: nothing reads them after :func:`init` (pricing, ratio tests and
+  pivots read only lam columns, the basic values and the cost rows).
+  """
+  T = full.T.at[..., :layout.n_lam].set(lp.T[..., :layout.n_lam])
+  T = T.at[..., layout.col_rhs0].set(lp.rhs0).at[..., layout.col_rhs1].set(lp.rhs1)
+  return LP(T=T, basis=lp.basis, t_row=lp.t_row, has_t=lp.has_t)
 
 
 def _index_of(x, best):
@@ -213,8 +244,12 @@ def _reads_done(do, after):
   return do
 
 
-def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True, row_scale=None, after=(),
-          layout: Layout | None = None) -> jax.Array:
+def _pivot_scale(p, ok):
+  """``1 / p`` where ``ok`` holds, else 0 (the pivot's rank-one update is then a no-op)."""
+  return jnp.where(ok, 1.0 / jnp.where(p == 0, 1.0, p), 0.0)
+
+
+def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True, row_scale=None, after=()) -> jax.Array:
   """Gauss-Jordan pivot of the whole tableau on element ``(r, j)`` (a no-op where ``do`` is False).
 
   One fused pass over ``T``: the pivot column and row are read by indexing, and
@@ -222,28 +257,45 @@ def pivot(T: jax.Array, r: jax.Array, j: jax.Array, do=True, row_scale=None, aft
   ``row_scale`` (``(rows,)``, optional) multiplies the rows first, within the
   same pass, so that pivoting a re-signed tableau needs no copy of it.
   ``after``: arrays (any pytree) computed from ``T`` that the pivot must wait
-  for, so that it can overwrite ``T`` in place (see ``_reads_done``; not for a
-  padded ``layout``, whose kernel keeps ``T`` on chip and has no such copy).
+  for, so that it can overwrite ``T`` in place (see ``_reads_done``).
   """
   if row_scale is not None:
     T = T * row_scale[:, None]
-  if layout is not None and layout.padded:
-    col = _col(T, j, layout)  # every row, the cost rows too
-    prow, p = _row(T, r, layout), _at(col, r, layout)
-    ok = jnp.asarray(do) & (p != 0)
-  else:
-    col = T[:, j]
-    prow = T[r, :]
-    p = col[r]
-    ok = _reads_done(jnp.asarray(do), after) & (p != 0)
-  scale = jnp.where(ok, 1.0 / jnp.where(p == 0, 1.0, p), 0.0)
+  col = T[:, j]
+  prow = T[r, :]
+  p = col[r]
+  scale = _pivot_scale(p, _reads_done(jnp.asarray(do), after) & (p != 0))
   er = (jnp.arange(T.shape[0]) == r).astype(T.dtype)
   return T - jnp.outer(col - er, prow * scale)
 
 
-def rhs(T: jax.Array, layout: Layout, theta: jax.Array) -> jax.Array:
-  """Basic values ``x_B(theta) = B^-1 (b0 + theta b1)``, ``(6,)`` (padded: one per row of ``T``)."""
-  return _col(T, layout.col_rhs0, layout) + theta * _col(T, layout.col_rhs1, layout)
+def _pivot_narrow(lp: LP, r, j, do, row_scale, layout: Layout) -> LP:
+  """:func:`pivot` of a narrow LP (``Layout.width``): ``T`` and the basic values, the same arithmetic.
+
+  Its kernel keeps ``T`` on chip, so there is no copy for ``after`` to avoid.
+  """
+  T, x0, x1 = lp.T, lp.rhs0, lp.rhs1
+  if row_scale is not None:
+    T, x0, x1 = T * row_scale[:, None], x0 * row_scale, x1 * row_scale
+  col = _col(T, j, layout)  # every row, the cost rows too
+  p = _at(col, r, layout)
+  scale = _pivot_scale(p, jnp.asarray(do) & (p != 0))
+  e = col - (jnp.arange(T.shape[0]) == r).astype(T.dtype)
+  return lp._replace(T=T - jnp.outer(e, _row(T, r, layout) * scale), rhs0=x0 - e * (_at(x0, r, layout) * scale),
+                     rhs1=x1 - e * (_at(x1, r, layout) * scale))
+
+
+def basic_values(lp: LP, layout: Layout):
+  """``(B^-1 b0, B^-1 b1)``: ``(m,)`` each, or a narrow LP's ``(m + 2,)`` (one per row of ``T``)."""
+  if layout.padded:
+    return lp.rhs0, lp.rhs1
+  return lp.T[:layout.n_rows, layout.col_rhs0], lp.T[:layout.n_rows, layout.col_rhs1]
+
+
+def rhs(lp: LP, layout: Layout, theta: jax.Array) -> jax.Array:
+  """Basic values ``x_B(theta) = B^-1 (b0 + theta b1)``, ``(m,)`` (narrow: one per row of ``T``)."""
+  x0, x1 = basic_values(lp, layout)
+  return x0 + theta * x1
 
 
 def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
@@ -271,7 +323,7 @@ def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
   basis = jnp.where(has_t & (jnp.arange(m) == r), layout.col_t, basis).astype(jnp.int32)
   # Flip rows (except t's) with negative rhs; their artificial column is e_i,
   # so flipping the artificial's sign with the row keeps it +e_i.
-  x = rhs(T, layout, theta0)
+  x = T[:m, layout.col_rhs0] + theta0 * T[:m, layout.col_rhs1]
   is_t_row = has_t & (jnp.arange(m) == r)
   s = jnp.where(is_t_row | (x >= 0), 1.0, -1.0).astype(dt)
   T = T.at[:m].multiply(s[:, None])
@@ -361,7 +413,7 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol, price=None)
   key = d if price is None else price(T, d)
   j = _pick(elig, key, jnp.arange(d.shape[-1]), bland, pad)  # Bland: the first eligible column
   col = _col(T, j, layout)
-  x = jnp.maximum(rhs(T, layout, theta), 0.0)
+  x = jnp.maximum(rhs(lp, layout, theta), 0.0)
   not_t = _not_t(lp, layout)
   art_basic = layout.is_art_index(lp.basis)
   ptol = pivot_tol(col, not_t, tol)
@@ -391,8 +443,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   """
   T = lp.T
   pad = layout.padded
-  x0 = _col(T, layout.col_rhs0, layout)
-  x1 = _col(T, layout.col_rhs1, layout)
+  x0, x1 = basic_values(lp, layout)
   x = x0 + theta * x1
   not_t = _not_t(lp, layout)
   art = layout.is_art_index(lp.basis)
@@ -433,14 +484,17 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
 def apply(lp: LP, choice_r, choice_j, do, row_scale=None, after=(), layout: Layout | None = None) -> LP:
   """Pivots where ``do`` holds and records the new basic column (``row_scale``, ``after``, ``layout``: as in
   :func:`pivot`)."""
-  T = pivot(lp.T, choice_r, choice_j, do, row_scale, after, layout)
+  if layout is not None and layout.padded:
+    lp = _pivot_narrow(lp, choice_r, choice_j, do, row_scale, layout)
+  else:
+    lp = lp._replace(T=pivot(lp.T, choice_r, choice_j, do, row_scale, after))
   basis = jnp.where(do & (jnp.arange(lp.basis.shape[0]) == choice_r), choice_j, lp.basis).astype(jnp.int32)
-  return lp._replace(T=T, basis=basis)
+  return lp._replace(basis=basis)
 
 
 def phase1_infeasibility(lp: LP, layout: Layout, theta) -> jax.Array:
   """Sum of the basic artificials' values (0 iff the basis is feasible)."""
-  x = rhs(lp.T, layout, theta)
+  x = rhs(lp, layout, theta)
   art = layout.is_art_index(lp.basis)
   if layout.padded:
     art = art & (jnp.arange(lp.basis.shape[-1]) < layout.n_rows)
@@ -450,7 +504,7 @@ def phase1_infeasibility(lp: LP, layout: Layout, theta) -> jax.Array:
 def t_value(lp: LP, layout: Layout):
   """``(beta, gamma)`` with ``t* = beta + gamma * theta`` on the current basis."""
   if layout.padded:
-    return tuple(_at(_col(lp.T, c, layout), lp.t_row, layout) for c in (layout.col_rhs0, layout.col_rhs1))
+    return _at(lp.rhs0, lp.t_row, layout), _at(lp.rhs1, lp.t_row, layout)
   return lp.T[lp.t_row, layout.col_rhs0], lp.T[lp.t_row, layout.col_rhs1]
 
 
@@ -460,9 +514,7 @@ def piece_end(lp: LP, layout: Layout, theta, tol, max_theta):
   Returns ``(theta_bar, row)``: the first ``theta >= theta`` where a basic value
   hits 0 (eq. 29), and the blocking row (``-1`` if none: ``max_theta``).
   """
-  T = lp.T
-  x0 = _col(T, layout.col_rhs0, layout)
-  x1 = _col(T, layout.col_rhs1, layout)
+  x0, x1 = basic_values(lp, layout)
   not_t = _not_t(lp, layout)
   art = layout.is_art_index(lp.basis)
   dec = not_t & jnp.where(art, jnp.abs(x1) > tol, x1 < -tol)
@@ -522,6 +574,6 @@ def solve(lp: LP, layout: Layout, tol, max_steps: int, bland_after: int) -> Solu
 
 def primal_values(lp: LP, layout: Layout, theta=0.0) -> jax.Array:
   """The value of every ``lam`` column at ``theta`` (0 where nonbasic), ``(N,)``."""
-  x = rhs(lp.T, layout, theta)
+  x = rhs(lp, layout, theta)
   cols = jnp.arange(layout.n_lam)
   return jnp.sum(jnp.where(lp.basis[:, None] == cols[None, :], x[:, None], 0.0), axis=0)

@@ -218,9 +218,9 @@ class Config:
       batches of 1e3-1e5 on the 2-core CPU, ``docs/benchmarks.md`` item 18) and
       on accelerators (which want wide batches) the largest power of two up to
       2**20 whose states take at most 7 GB (:meth:`bytes_per_state`): for two
-      feet (8 points) 2**19 in float32 (2**20 with XLA loops, whose states
-      take half the memory of the kernels', ``kernel_block``) and in float64,
-      fewer with more points or a flywheel.
+      feet (8 points) 2**19 in float32 and 2**18 in float64 (twice that with
+      XLA loops, whose states take half the memory of the kernels',
+      ``kernel_block``), fewer with more points or a flywheel.
     angular_momentum_rate_max: beyond the paper: a bound [N m] on each
       component of the rate of change of the centroidal angular momentum
       while the CoM decelerates (a flywheel, the extension the paper's
@@ -249,13 +249,14 @@ class Config:
       which every ``k`` states iterate on chip until those ``k`` are done
       (no tail to compact; ``compact`` is then unused). The same steps and
       results as the XLA loops, up to rounding (the kernel's reads are
-      one-hot sums; on an H200 they were bitwise equal). Made for GPUs
+      one-hot sums; on an H100, 1e6 states: bitwise equal in float32, the
+      same statuses and margins within 5e-15 relative in float64). Made for GPUs
       (Triton); elsewhere it runs in Pallas's interpret mode, which is slow
       (for tests). Not with a flywheel (its 7 rows, a 9-row tableau, have
       no power-of-two shape): such states use XLA loops. ``None`` (default): 1
-      for float32 on a GPU (2.1-2.4x the XLA loops' states/s on one H200 at
-      batch 1e6), else 0 (in float64 the kernels were not faster there);
-      ``docs/benchmarks.md`` item 23. Like the chunk, it follows JAX's
+      on a GPU (on one H100 at batch 1e6, two feet: 3.0x the XLA loops'
+      states/s in float32 and 2.0x in float64), else 0;
+      ``docs/benchmarks.md`` items 23-24. Like the chunk, it follows JAX's
       default backend when the engine is traced: a call placed on the CPU
       while a GPU is the default backend needs ``kernel_block=0``.
     kernel_warps: Triton warps per kernel instance (1 was the fastest of 1-4).
@@ -278,13 +279,17 @@ class Config:
   kernel_warps: int = 1
 
   def kernel(self, dtype: Any, backend: Optional[str] = None) -> int:
-    """The ``kernel_block`` in force for states in ``dtype`` (0: XLA loops); ``backend`` as for :meth:`chunk`."""
+    """The ``kernel_block`` in force for states in ``dtype`` (0: XLA loops); ``backend`` as for :meth:`chunk`.
+
+    The default is the same for float32 and float64 (each measured on its own,
+    ``docs/benchmarks.md`` item 24); ``dtype`` stays so that callers need not know.
+    """
+    del dtype
     if self.angular_momentum_rate_max > 0:
       return 0
     if self.kernel_block is not None:
       return self.kernel_block
-    gpu = (backend or jax.default_backend()) == "gpu"
-    return 1 if gpu and jnp.dtype(dtype) == jnp.float32 else 0
+    return 1 if (backend or jax.default_backend()) == "gpu" else 0
 
   def compact_sizes(self, chunk: int, total: Optional[int] = None) -> tuple:
     """Sub-batch sizes for the loops' tails in a chunk of ``chunk`` states (of ``total`` in the call)."""

@@ -166,7 +166,7 @@ def test_kernel_loops_under_vmap(monkeypatch):
 def test_kernel_config():
   cfg = capjax.Config()
   assert cfg.kernel(jnp.float32, "gpu") == 1
-  assert cfg.kernel(jnp.float64, "gpu") == 0
+  assert cfg.kernel(jnp.float64, "gpu") == 1
   assert cfg.kernel(jnp.float32, "cpu") == 0
   assert capjax.Config(kernel_block=8).kernel(jnp.float64, "cpu") == 8
   st = scenarios.random_multi_contact(jax.random.PRNGKey(3), 2, 2)

@@ -134,7 +134,7 @@ def test_chunks_bound_device_memory():
   two_feet = capjax.Config()
   assert two_feet.chunk(jnp.float32, 8, backend="gpu") == 1 << 19  # kernels: 1e6 states in 2 chunks
   assert capjax.Config(kernel_block=0).chunk(jnp.float32, 8, backend="gpu") == 1 << 20  # XLA loops: in one
-  assert two_feet.chunk(jnp.float64, 8, backend="gpu") == 1 << 19
+  assert two_feet.chunk(jnp.float64, 8, backend="gpu") == 1 << 18
   assert two_feet.chunk(backend="gpu") == 1 << 20 and two_feet.chunk(jnp.float64, 8, backend="cpu") == 1024
   assert capjax.Config(chunk_size=3000).chunk(jnp.float64, 64, backend="gpu") == 3000
 
