@@ -142,7 +142,7 @@ def widen(lp: LP, full: LP, layout: Layout) -> LP:
   stale: nothing reads them after :func:`init` (pricing, ratio tests and
   pivots read only lam columns, the basic values and the cost rows).
   """
-  T = full.T.at[..., :layout.n_lam].set(lp.T[..., :layout.n_lam])
+  T = full.T.at[..., :layout.n_lam].set(lp.T)  # (the kernel's padding is cropped off already)
   T = T.at[..., layout.col_rhs0].set(lp.rhs0).at[..., layout.col_rhs1].set(lp.rhs1)
   return LP(T=T, basis=lp.basis, t_row=lp.t_row, has_t=lp.has_t)
 

@@ -102,9 +102,9 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
   if block > 1:
     np.testing.assert_array_equal(want.n_pivots[same], got.n_pivots[same])
   else:
-    # One-state blocks compile another program (no vmapped lanes): on the hanging states' degenerate restarts
-    # 20 (float64) and 12 (float32) of 300 broke a tie the other way (up to 2 and 3 pivots more or fewer)
-    # for the same status.
+    # One-state blocks compile another program (no vmapped lanes): with session 30's full-tableau kernels, on
+    # the hanging states' degenerate restarts 20 (float64) and 12 (float32) of 300 broke a tie the other way
+    # (up to 2 and 3 pivots more or fewer) for the same status.
     assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= 0.9
   statuses = set(want.status.tolist())
   need = {"random2": {Status.ZERO_VELOCITY, Status.INVALID_INPUT, Status.C1, Status.C3_1},
