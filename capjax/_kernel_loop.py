@@ -49,7 +49,8 @@ def _pad(x, Bp):
   return jnp.pad(x, [(0, 0)] + [(0, pow2(d) - d) for d in x.shape[1:]])
 
 
-def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, interpret=None):
+def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, interpret=None,
+                 name: str = "masked_while"):
   """``while any(live(carry)): carry = step(carry, *args)``, as one Pallas kernel over blocks of states.
 
   ``capturability._masked_while`` without compaction: each block loops until
@@ -67,6 +68,7 @@ def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, 
     block: states per kernel instance (a power of two).
     num_warps: Triton warps per instance.
     interpret: Pallas's interpret mode; ``None``: when the default backend is not a GPU.
+    name: the kernel's name (in profiles and the compiled program).
 
   Returns:
     The final carry, with the input's shapes and dtypes.
@@ -105,6 +107,7 @@ def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, 
       in_specs=[spec(s) for s in shapes],
       out_specs=[spec(s) for s in shapes[:n_c]],
       interpret=interpret,
+      name=name,
       **params,
   )(*[_pad(x, Bp) for x in leaves])
   crop = lambda y, x: y[tuple(slice(0, d) for d in x.shape)].astype(x.dtype)

@@ -682,8 +682,8 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
   return out
 
 
-def _loop(body, carry, running, cap, args, ctx: _Ctx):
-  """``_masked_while`` of ``body(carry, *args, ctx=...)`` (per state), or its kernel (``ctx.kernel``).
+def _loop(body, carry, running, cap, args, ctx: _Ctx, name: str):
+  """``_masked_while`` of ``body(carry, *args, ctx=...)`` (per state), or its kernel (``ctx.kernel``) named ``name``.
 
   The kernel's body works on the carry's LPs made narrow (``simplex.Layout.width``:
   the lam columns padded to a power of two, one-hot reads), and they come back
@@ -696,7 +696,8 @@ def _loop(body, carry, running, cap, args, ctx: _Ctx):
   live, step = _masked_step(jax.vmap(functools.partial(body, ctx=padded)), running, cap)
   is_lp = lambda x: isinstance(x, simplex.LP)
   narrow = jax.tree_util.tree_map(lambda x: simplex.narrow(x, lay) if is_lp(x) else x, carry, is_leaf=is_lp)
-  out = _kernel_loop.masked_while(live, step, narrow, args, block=ctx.kernel, num_warps=ctx.warps)
+  out = _kernel_loop.masked_while(live, step, narrow, args, block=ctx.kernel, num_warps=ctx.warps,
+                                  name=f"capjax_{name}")
   return jax.tree_util.tree_map(lambda y, x: simplex.widen(y, x, lay) if is_lp(y) else y, out, carry, is_leaf=is_lp)
 
 
@@ -751,12 +752,13 @@ def _masked_while(body, carry, running, cap, args=(), compact=()):
 
 
 def _run_walk(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx, cap) -> _Walk:
-  w = _loop(functools.partial(_walk_body, is_min=is_min), w, lambda c: c.out == _RUN, cap, (g_norm, target), ctx)
+  w = _loop(functools.partial(_walk_body, is_min=is_min), w, lambda c: c.out == _RUN, cap, (g_norm, target), ctx,
+            "walk_min" if is_min else "walk_max")
   return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
 
 
 def _run_static(s: _Static, feas_only, ctx: _Ctx, cap) -> _Static:
-  return _loop(_static_body, s, lambda c: ~c.done, cap, (feas_only,), ctx)
+  return _loop(_static_body, s, lambda c: ~c.done, cap, (feas_only,), ctx, "static")
 
 
 def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
@@ -770,7 +772,7 @@ def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
 
 
 def _run_repair(w: _Walk, ctx: _Ctx, cap) -> _Walk:
-  w = _loop(_repair_body, w, lambda c: c.out == _RUN, cap, (), ctx)
+  w = _loop(_repair_body, w, lambda c: c.out == _RUN, cap, (), ctx, "repair")
   return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
 
 
@@ -861,6 +863,8 @@ def _checked(com, com_vel, contacts: Optional[Contacts], mass, gravity, config: 
     raise ValueError("Config.angular_momentum_rate_max (a flywheel) needs the mass: the bound is in N m")
   if config.compact not in (None, 0) and not (isinstance(config.compact, int) and config.compact >= 2):
     raise ValueError(f"Config.compact must be None (auto), 0 (off) or a factor >= 2, got {config.compact!r}")
+  if not (config.compact_levels is None or (type(config.compact_levels) is int and config.compact_levels in (1, 2))):
+    raise ValueError(f"Config.compact_levels must be None (auto), 1 or 2, got {config.compact_levels!r}")
   k = config.kernel_block
   if k is not None and not (isinstance(k, int) and k >= 0 and k & (k - 1) == 0):
     raise ValueError(f"Config.kernel_block must be None (auto), 0 (off) or a power of two, got {k!r}")
