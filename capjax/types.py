@@ -234,8 +234,9 @@ class Config:
       iteration counts have a long tail (the most pivots are about 3x the mean
       on random stances). With ``k``, once at most ``chunk / k`` states still
       run a stage's loop they are gathered into a batch of that size, and
-      again at ``chunk / k**2`` (sizes of at least 8 states), so the tail costs
-      the lanes in it. Results are bitwise the same. Each loop body is
+      (``compact_levels``) again at ``chunk / k**2`` (sizes of at least 8
+      states), so the tail costs the lanes in it. Results are bitwise the
+      same. Each loop body is
       compiled once per size, so compilation takes longer: on the 2-core CPU,
       ``k = 4`` gave 1.4-2x the states/s at batch 1e5 for 3-9 s more
       compilation; on one H100 at batch 1e6, 3.0x in float32 and 1.8x in
@@ -244,6 +245,13 @@ class Config:
       the compilation within a few calls) and of at least 2**18 states on
       accelerators (measured at 1e6 only; a one-off call there pays more in
       compilation than it saves: pass 0), else off.
+    compact_levels: how many times ``compact`` gathers a loop's tail: 1 (at
+      ``chunk / k``) or 2 (also at ``chunk / k**2``). ``None`` (default): 1 on
+      the CPU, where the second gather saved no time (chunks of 1,024, 2-4
+      contacts: median CPU time per call 0.97-1.06x that of one level) and
+      cost 2-14 s of a first call's tracing and compilation at batch 1e5
+      (four more loops); 2 on accelerators (measured with two levels only;
+      ``docs/benchmarks.md`` item 25).
     kernel_block: 0: each stage's loop is an XLA ``while_loop`` over the
       chunk. A power of two ``k``: each loop runs as one Pallas kernel in
       which every ``k`` states iterate on chip until those ``k`` are done
@@ -275,6 +283,7 @@ class Config:
   chunk_size: Optional[int] = None
   angular_momentum_rate_max: float = 0.0
   compact: Optional[int] = None
+  compact_levels: Optional[int] = None
   kernel_block: Optional[int] = None
   kernel_warps: int = 1
 
@@ -297,7 +306,10 @@ class Config:
     if k is None:  # auto (docs/benchmarks.md)
       start = _AUTO_COMPACT_FROM["cpu" if jax.default_backend() == "cpu" else "accelerator"]
       k = 4 if (total or chunk) >= start else 0
-    return tuple(chunk // k ** i for i in (1, 2) if k >= 2 and chunk // k ** i >= 8)
+    levels = self.compact_levels
+    if levels is None:
+      levels = 1 if jax.default_backend() == "cpu" else 2
+    return tuple(chunk // k ** i for i in range(1, levels + 1) if k >= 2 and chunk // k ** i >= 8)
 
   def bytes_per_state(self, dtype: Any, k: int, kernel: bool = False) -> int:
     """Device memory [bytes] per state of a forward call with ``k`` contact points, in ``dtype``.

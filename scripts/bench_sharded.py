@@ -50,6 +50,7 @@ def _args(argv=None):
   ap.add_argument("--engine-chunk", default="auto", help="Config.chunk_size, or 'auto' (see above)")
   ap.add_argument("--chunk-size", type=int, default=None, help="states per device per call (default: one call)")
   ap.add_argument("--compact", type=int, default=None, help="Config.compact (default: the engine's auto)")
+  ap.add_argument("--compact-levels", type=int, default=None, help="Config.compact_levels (default: the engine's)")
   ap.add_argument("--repeats", type=int, default=3, help="warm calls per measurement (best is kept)")
   ap.add_argument("--envs", type=int, default=32, help="MJX rollouts (default 32)")
   ap.add_argument("--steps", type=int, default=100, help="simulated steps per rollout (default 100)")
@@ -86,9 +87,11 @@ def main(argv=None) -> int:
   def config_for(n_states, k):
     # k: the states' contact points; the backend's default chunk depends on it (a memory bound).
     if args.engine_chunk != "auto":
-      return capjax.Config(chunk_size=int(args.engine_chunk), compact=args.compact)
+      return capjax.Config(chunk_size=int(args.engine_chunk), compact=args.compact,
+                           compact_levels=args.compact_levels)
     base_chunk = capjax.Config().chunk(dtype, k)
-    return capjax.Config(chunk_size=max(1, min(base_chunk, n_states // (2 * n_max))), compact=args.compact)
+    return capjax.Config(chunk_size=max(1, min(base_chunk, n_states // (2 * n_max))), compact=args.compact,
+                         compact_levels=args.compact_levels)
 
   meshes = {d: jax.make_mesh((d,), ("batch",), devices=local[:d]) for d in counts}
   rows = []

@@ -94,7 +94,7 @@ def test_compacting_the_loops_tails_changes_no_result():
   # while they are in the compacted tail.
   st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(7), 512, 3)
   plain = capjax.Config(chunk_size=256, max_iterations=30)
-  compact = capjax.Config(chunk_size=256, max_iterations=30, compact=4)
+  compact = capjax.Config(chunk_size=256, max_iterations=30, compact=4, compact_levels=2)
   assert compact.compact_sizes(256) == (64, 16)
   a = capjax.capturability(st, config=plain)
   b = capjax.capturability(st, config=compact)
@@ -157,8 +157,9 @@ def test_gradient_over_several_chunks_runs():
 
 def test_compaction_defaults_and_errors(monkeypatch):
   auto = capjax.Config()
-  # On CPU: on for calls of 4,096 states or more, in the chunks they are split into.
-  assert auto.compact_sizes(256, 4096) == (64, 16) and auto.compact_sizes(256, 4095) == ()
+  # On CPU: on for calls of 4,096 states or more, in the chunks they are split into, one gather deep.
+  assert auto.compact_sizes(256, 4096) == (64,) and auto.compact_sizes(256, 4095) == ()
+  assert capjax.Config(compact_levels=2).compact_sizes(256, 4096) == (64, 16)
   assert capjax.Config(compact=0).compact_sizes(256, 10**6) == ()
   # On an accelerator (measured there at 1e6 states): on from 2**18 states.
   monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
@@ -170,3 +171,6 @@ def test_compaction_defaults_and_errors(monkeypatch):
   for bad in (-1, 1, 2.5):
     with pytest.raises(ValueError, match="Config.compact"):
       capjax.capturability(st, config=capjax.Config(compact=bad))
+  for bad in (0, 3, 1.0, True):
+    with pytest.raises(ValueError, match="Config.compact_levels"):
+      capjax.capturability(st, config=capjax.Config(compact_levels=bad))
