@@ -12,7 +12,7 @@ statuses equal to the default's is printed), so they measure costs, not
 configurations to use.
 """
 
-import sys
+import argparse
 import time
 
 import jax
@@ -31,7 +31,9 @@ VARIANTS = [("default", capjax.Config()), ("max_pieces=8", capjax.Config(max_pie
 
 
 def main():
-  n = int(sys.argv[1]) if len(sys.argv) > 1 else 1_000_000
+  p = argparse.ArgumentParser()
+  p.add_argument("n", type=int, nargs="?", default=1_000_000, help="float32 states (default 1,000,000)")
+  n = p.parse_args().n
   print(f"device: {jax.devices()[0].device_kind}", flush=True)
   pool = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(0), 2000, 2)
   com, vel, ct, _ = tiled(pool, n, jnp.float32)
