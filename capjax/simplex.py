@@ -482,8 +482,10 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
 
 
 def apply(lp: LP, choice_r, choice_j, do, row_scale=None, after=(), layout: Layout | None = None) -> LP:
-  """Pivots where ``do`` holds and records the new basic column (``row_scale``, ``after``, ``layout``: as in
-  :func:`pivot`)."""
+  """Pivots where ``do`` holds and records the new basic column (``row_scale``, ``after``: as in :func:`pivot`).
+
+  ``layout``: with a narrow one (``Layout.width``), the narrow LP's pivot (``T`` and the basic values beside it).
+  """
   if layout is not None and layout.padded:
     lp = _pivot_narrow(lp, choice_r, choice_j, do, row_scale, layout)
   else:
