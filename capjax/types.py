@@ -236,10 +236,9 @@ class Config:
       run a stage's loop they are gathered into a batch of that size, and
       (``compact_levels``) again at ``chunk / k**2`` (sizes of at least 8
       states), so the tail costs the lanes in it. Results are bitwise the
-      same. Each loop body is
-      compiled once per size, so compilation takes longer: on the 2-core CPU,
-      ``k = 4`` gave 1.4-2x the states/s at batch 1e5 for 3-9 s more
-      compilation; on one H100 at batch 1e6, 3.0x in float32 and 1.8x in
+      same. Each loop body is compiled once per size, so compilation takes
+      longer: on the 2-core CPU, ``k = 4`` gave 1.4-2x the states/s at batch
+      1e5 for 3-9 s more compilation; on one H100 at batch 1e6, 3.0x in float32 and 1.8x in
       float64 for 8-9 s more (``docs/benchmarks.md``). ``None`` (default): 4
       for calls of at least 4,096 states on CPU (where the time saved repays
       the compilation within a few calls) and of at least 2**18 states on
@@ -302,13 +301,11 @@ class Config:
 
   def compact_sizes(self, chunk: int, total: Optional[int] = None) -> tuple:
     """Sub-batch sizes for the loops' tails in a chunk of ``chunk`` states (of ``total`` in the call)."""
+    cpu = jax.default_backend() == "cpu"
     k = self.compact
     if k is None:  # auto (docs/benchmarks.md)
-      start = _AUTO_COMPACT_FROM["cpu" if jax.default_backend() == "cpu" else "accelerator"]
-      k = 4 if (total or chunk) >= start else 0
-    levels = self.compact_levels
-    if levels is None:
-      levels = 1 if jax.default_backend() == "cpu" else 2
+      k = 4 if (total or chunk) >= _AUTO_COMPACT_FROM["cpu" if cpu else "accelerator"] else 0
+    levels = self.compact_levels or (1 if cpu else 2)
     return tuple(chunk // k ** i for i in range(1, levels + 1) if k >= 2 and chunk // k ** i >= 8)
 
   def bytes_per_state(self, dtype: Any, k: int, kernel: bool = False) -> int:
