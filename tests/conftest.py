@@ -3,7 +3,14 @@
 import os
 from pathlib import Path
 
-import jax
+# XLA:CPU compiles the suite's programs with LLVM's optimizer off unless the caller's XLA_FLAGS says otherwise
+# (subprocesses inherit it). Most of the suite's time is compilation, of small batches: at level 0 a two-contact
+# engine of 512 states compiled in 5.95 s instead of 11.68 s and ran in 0.31 s instead of 0.07 s (scripts/
+# compile_time.py, 2-core AMD EPYC, 2026-12-22). Benchmarks, scripts and users keep XLA's default level.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402
 
 # Tests compare against a float64 oracle; float32 runs cast their inputs.
 jax.config.update("jax_enable_x64", True)
@@ -78,6 +85,25 @@ EXTENDED = {
     "test_api.py::test_grad_of_margin_matches_finite_differences[s3]",
     "test_qp.py::test_warm_start_converges_faster_and_to_the_same_point",
     "test_degenerate.py::test_verdict_does_not_depend_on_the_batch_size",
+    # Added 2026-12-22, when CI's run of the rest passed its 5,400 s (5,239 s on the 2-core AMD EPYC); each
+    # test's whole seconds in that day's suite run with XLA's optimizer off (see above), 873 s in all.
+    # 195 s (test_cli's humanoid job and notebook 03 label MJX rollouts end to end; test_mjx's keyframe and
+    # rest-state tests cover every scene's contacts)
+    "test_mjx.py::test_every_scene_short_rollout_labelled",
+    # 161 s (test_balance's paused run: the same checkpoints resumed to the uninterrupted result; the parts merge)
+    "test_paper_experiment.py::test_a_paused_run_resumes_on_the_same_command",
+    # 102 s, 98 s, 78 s (the 2-contact settings; membership: s2)
+    "test_baselines.py::test_support_polygon_distances_match_reference_polygon[s3]",
+    "test_baselines.py::test_support_polygon_distances_match_reference_polygon[s4]",
+    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s2c]",
+    # 32 s, 40 s, 30 s (float64 at both block sizes on every case; float32 on the hanging states and random2-4)
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-random4-1]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-pushed-1]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-random2-1]",
+    # 73 s ([float64]; float32 against the oracle: test_capturability)
+    "test_cli.py::test_label_matches_direct_call[float32]",
+    # 64 s (test_balance's paused run queues 5 states through 4 lanes)
+    "test_balance.py::test_queued_trials_match_one_batch",
 }
 
 

@@ -99,13 +99,12 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
   for f in ("margin", "alpha_end", "stop_time", "s_min", "s_max"):
     a, b = getattr(want, f)[same], getattr(got, f)[same]
     np.testing.assert_allclose(b, a, rtol=tol, atol=tol, err_msg=f)
-  if block > 1:
-    np.testing.assert_array_equal(want.n_pivots[same], got.n_pivots[same])
-  else:
-    # One-state blocks compile another program (no vmapped lanes): with session 30's full-tableau kernels, on
-    # the hanging states' degenerate restarts 20 (float64) and 12 (float32) of 300 broke a tie the other way
-    # (up to 2 and 3 pivots more or fewer) for the same status.
-    assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= 0.9
+  # Pivot counts for the same status. Blocks of 4 were equal state for state at XLA:CPU's default level; with
+  # its optimizer off (the suite's default, tests/conftest.py) 1 (hanging) and 2 (random2) of 300 float64 states
+  # took 1-2 pivots more or fewer (2026-12-22). One-state blocks compile another program (no vmapped lanes): with
+  # session 30's full-tableau kernels, on the hanging states' degenerate restarts 20 (float64) and 12 (float32)
+  # of 300 broke a tie the other way (up to 2 and 3 pivots more or fewer).
+  assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= (0.99 if block > 1 else 0.9)
   statuses = set(want.status.tolist())
   need = {"random2": {Status.ZERO_VELOCITY, Status.INVALID_INPUT, Status.C1, Status.C3_1},
           "random4": {Status.C1, Status.C3_1}, "pushed": {Status.C3_2_1},

@@ -107,22 +107,37 @@ def test_pivot_row_scale_and_after_change_nothing_but_the_rows():
 def test_argmin_argmax_pick_the_index_numpy_picks(dtype):
   # The engine's choices are two plain reductions instead of jnp.argmin's
   # (value, index) reduction; ties, infinities and NaN must pick as NumPy does.
+  # 1,620 rows over 9 widths, 60 rows per jitted call, one compilation per width and function (one row at a
+  # time, eagerly, each width compiled every op of both: 69 s of the suite in float64). Batches of 60 rows:
+  # see the known defect below.
   rng = np.random.default_rng(1)
-  for trial in range(200):
-    n = int(rng.integers(1, 45))
-    x = rng.integers(-3, 3, size=(9, n)).astype(dtype)
-    if dtype in (np.float64, np.float32):
-      x[rng.random(x.shape) < 0.1] = np.inf
-      x[rng.random(x.shape) < 0.1] = -np.inf
-      if trial % 3 == 0:
-        x[rng.random(x.shape) < 0.05] = np.nan
-    if dtype is not np.bool_:
-      got = np.asarray(jax.vmap(simplex.argmin)(jnp.asarray(x)))
-      np.testing.assert_array_equal(got, np.argmin(x, axis=-1))
+  pick_min, pick_max = jax.jit(jax.vmap(simplex.argmin)), jax.jit(jax.vmap(simplex.argmax))
+  for n in (1, 2, 3, 5, 8, 13, 21, 34, 44):
+    for _ in range(3):
+      x = rng.integers(-3, 3, size=(60, n)).astype(dtype)
+      if dtype in (np.float64, np.float32):
+        x[rng.random(x.shape) < 0.1] = np.inf
+        x[rng.random(x.shape) < 0.1] = -np.inf
+        x[::3][rng.random((len(x[::3]), n)) < 0.05] = np.nan  # a third of the rows may hold NaN
+      if dtype is not np.bool_:
+        got = np.asarray(pick_min(jnp.asarray(x)))
+        np.testing.assert_array_equal(got, np.argmin(x, axis=-1))
+        assert got.dtype == np.int32
+      got = np.asarray(pick_max(jnp.asarray(x)))
+      np.testing.assert_array_equal(got, np.argmax(x, axis=-1))
       assert got.dtype == np.int32
-    got = np.asarray(jax.vmap(simplex.argmax)(jnp.asarray(x)))
-    np.testing.assert_array_equal(got, np.argmax(x, axis=-1))
-    assert got.dtype == np.int32
+
+
+@pytest.mark.xfail(strict=True, reason="known defect: XLA:CPU's min over the last axis of a (200, 21) float64 "
+                   "array skips NaN (jax 0.10.2; 129 rows propagated it), so argmin's two reductions miss "
+                   "NumPy's NaN pick; found 2026-12-22")
+def test_argmin_picks_nan_in_a_batch_of_200_known_defect():
+  rng = np.random.default_rng(1)
+  x = rng.integers(-3, 3, size=(200, 21)).astype(np.float64)
+  x[rng.random(x.shape) < 0.1] = -np.inf
+  x[::3][rng.random((len(x[::3]), 21)) < 0.05] = np.nan
+  assert np.isnan(x).any(-1).sum() > 10
+  np.testing.assert_array_equal(np.asarray(jax.jit(jax.vmap(simplex.argmin))(jnp.asarray(x))), np.argmin(x, -1))
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
