@@ -100,7 +100,7 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
     a, b = getattr(want, f)[same], getattr(got, f)[same]
     np.testing.assert_allclose(b, a, rtol=tol, atol=tol, err_msg=f)
   # Pivot counts for the same status. Blocks of 4 were equal state for state at XLA:CPU's default level; with
-  # its optimizer off (the suite's default, tests/conftest.py) 1 (hanging) and 2 (random2) of 300 float64 states
+  # its optimizer off (the suite's default, tests/conftest.py) 1 (random2) and 2 (hanging) of 300 float64 states
   # took 1-2 pivots more or fewer (2026-12-22). One-state blocks compile another program (no vmapped lanes): with
   # session 30's full-tableau kernels, on the hanging states' degenerate restarts 20 (float64) and 12 (float32)
   # of 300 broke a tie the other way (up to 2 and 3 pivots more or fewer).
