@@ -50,8 +50,8 @@ def short_trials(flat):
 
 #: A batch of QPs solved with the default settings but a larger step budget (jitted once: eagerly, its ops
 #: compiled one by one). The budget is not what these tests check: compiled with XLA:CPU's optimizer off (the
-#: suite's default, tests/conftest.py), one of the 24 QPs of test_controller_qp_matches_clarabel reached the
-#: default 4000 steps unsolved, its polish failing at every stage (2026-12-22; solved at XLA's default level).
+#: suite's default, tests/conftest.py), one of the 8 QPs of one variant in test_controller_qp_matches_clarabel
+#: reached the default 4000 steps unsolved (2026-12-22; all 24 solved at XLA's default level).
 _solve = jax.jit(jax.vmap(lambda *a: qp_lib.solve_qp(*a, settings=qp_lib.QPSettings(max_steps=20000))))
 # Tight: where the polish fails (1 in 3 with the zero-angular-momentum rows),
 # ADMM's default 1e-3 leaves the cost 1e-3 off.
