@@ -224,13 +224,15 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   )
 
 
-def _new_walk(lp, speed, running, max_pieces) -> _Walk:
+def _new_walk(lp, speed, running, ctx: _Ctx) -> _Walk:
+  """A walk's carry at ``alpha = 0``; with kernels its ``ctx.pieces`` records are padded to a power of two."""
   z = jnp.zeros_like(speed)
   i0 = jnp.zeros(speed.shape, jnp.int32)
-  rec = jnp.zeros(speed.shape + (max_pieces,), jnp.int32)
+  slots = _kernel_loop.pow2(ctx.pieces) if ctx.kernel else ctx.pieces
+  rec = jnp.zeros(speed.shape + (slots,), jnp.int32)
   return _Walk(lp=lp, mode=i0 + PRIMAL1, alpha=z, dalpha=speed, time=z, acc=z, degen=i0,
                out=jnp.where(running, _RUN, _C1).astype(jnp.int32), n_pivots=i0, n_pieces=i0, n_iter=i0,
-               bases=jnp.zeros(speed.shape + (max_pieces, lp.basis.shape[-1]), jnp.int32), blocks=rec, kinds=rec)
+               bases=jnp.zeros(speed.shape + (slots, lp.basis.shape[-1]), jnp.int32), blocks=rec, kinds=rec)
 
 
 def _replay_walk(W, a, b0, b1, g_norm, speed, target, w: _Walk, t_row, layout: simplex.Layout, max_alpha, is_min):
@@ -277,13 +279,17 @@ def _replay_walk(W, a, b0, b1, g_norm, speed, target, w: _Walk, t_row, layout: s
 
 
 
-def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha, is_min=True):
+def _walk_path(data, w: _Walk, t_row, layout: simplex.Layout, max_alpha, pieces: int, is_min=True):
   """A walk's end ``(alpha, dalpha, time, acc)``: the loop's values, the replay's derivatives.
 
   ``data`` = ``(W, a, b0, b1, g_norm, speed, target)`` batched (``target`` is
   ``s_min`` for Algorithm 2's walk, unused by a min-walk). The replay runs only
-  when a derivative is asked for, so plain labelling pays nothing for it.
+  when a derivative is asked for, so plain labelling pays nothing for it. It
+  reads the first ``pieces`` records and ``layout.n_rows`` entries of each
+  recorded basis (a kernel's carry pads both).
   """
+  m = layout.n_rows
+  w = w._replace(bases=w.bases[:, :pieces, :m], blocks=w.blocks[:, :pieces], kinds=w.kinds[:, :pieces])
   replay = functools.partial(_replay_batch, layout=layout, max_alpha=max_alpha, is_min=is_min)
   return _loop_values(replay, (w.alpha, w.dalpha, w.time, w.acc), data, (w, t_row))
 
@@ -392,9 +398,11 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   K = contacts.points.shape[-2]
   has_fw = config.angular_momentum_rate_max > 0
   layout = simplex.Layout(4 * K + 9, simplex.N_ROWS + 1) if has_fw else simplex.Layout(4 * K)
-  ctx = _Ctx(layout=layout, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after,
-             compact=compact, pieces=config.max_pieces, kernel=config.kernel(dt),
-             warps=config.kernel_warps)
+  kernel = config.kernel(dt)
+  # Kernels carry narrow LPs (simplex.Layout.width), built so by init.
+  lay = layout._replace(width=_kernel_loop.pow2(layout.n_lam)) if kernel else layout
+  ctx = _Ctx(layout=lay, tol=tol, max_alpha=config.max_alpha, bland_after=config.bland_after,
+             compact=compact, pieces=config.max_pieces, kernel=kernel, warps=config.kernel_warps)
   cap = config.max_iterations
   P = config.max_pieces
   g_norm = jnp.linalg.norm(gravity, axis=-1)
@@ -413,7 +421,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   W, b0, b1, a_walk, g_norm_d, speed_d = sg(W_d), sg(b0_d), sg(b1_d), sg(a_walk_d), g_norm, speed
   W_static = sg(W_static_d)
   g_norm, speed = sg(g_norm), sg(speed)
-  init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
+  init = jax.vmap(functools.partial(simplex.init, width=lay.width), in_axes=(0, 0, 0, 0, None, None, None))
   B = com.shape[0]
   zero = jnp.zeros(B, dt)
   i0 = jnp.zeros(B, jnp.int32)
@@ -421,7 +429,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   # Stage 1: Algorithm 1.
   walk_on = ~invalid & ~zero_vel
   lp_walk = init(W, a_walk, b0, b1, 0.0, 1.0, tol)
-  w = _run_walk(_new_walk(lp_walk, speed, walk_on, P), g_norm, zero + config.max_alpha, True, ctx, cap)
+  w = _run_walk(_new_walk(lp_walk, speed, walk_on, ctx), g_norm, zero + config.max_alpha, True, ctx, cap)
   w = w._replace(out=jnp.where(w.n_pieces > P, _TIMEOUT, w.out).astype(jnp.int32))
   stopped = walk_on & ((w.out == _STOP) | (w.out == _UNBOUNDED))
 
@@ -451,25 +459,29 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   # Stage 3: Algorithm 2 for C3.2.
   def back_stage(_):
     lp = init(W, a_walk, b0, b1, 0.0, -1.0, tol)
-    return _run_walk(_new_walk(lp, speed, c32, P), g_norm, st.s_min, False, ctx, cap)
+    return _run_walk(_new_walk(lp, speed, c32, ctx), g_norm, st.s_min, False, ctx, cap)
 
-  wb = jax.lax.cond(jnp.any(c32), back_stage, lambda _: _new_walk(lp_walk, speed, jnp.zeros(B, bool), P), None)
+  wb = jax.lax.cond(jnp.any(c32), back_stage, lambda _: _new_walk(lp_walk, speed, jnp.zeros(B, bool), ctx), None)
   reached = c32 & ((wb.out == _C1) | (wb.out == _UNBOUNDED))  # _C1 here: reached s_min moving
   c322 = c32 & (wb.out == _STOP)
 
   # Stage 4: the margin -ddalpha_min(s_min) of C3.2.1, from stage 1's tableau.
+  # The repair neither reads nor writes the walk's records: one slot each, not
+  # carried through its loop (a kernel would load and store them all).
+  w1 = w._replace(bases=w.bases[:, :1], blocks=w.blocks[:, :1], kinds=w.kinds[:, :1])
+
   def margin_stage(_):
-    m = w._replace(mode=jnp.full(B, DUAL, jnp.int32), alpha=st.s_min, out=jnp.where(reached, _RUN, _C1),
-                   n_iter=jnp.zeros(B, jnp.int32))
+    m = w1._replace(mode=jnp.full(B, DUAL, jnp.int32), alpha=st.s_min, out=jnp.where(reached, _RUN, _C1),
+                    n_iter=jnp.zeros(B, jnp.int32))
     return _run_repair(m, ctx, cap)
 
-  wm = jax.lax.cond(jnp.any(reached), margin_stage, lambda _: w, None)
-  beta_m, gamma_m = jax.vmap(simplex.t_value, in_axes=(0, None))(wm.lp, layout)
+  wm = jax.lax.cond(jnp.any(reached), margin_stage, lambda _: w1, None)
+  beta_m, gamma_m = jax.vmap(simplex.t_value, in_axes=(0, None))(wm.lp, lay)
   margin_32 = jnp.where(wm.out == _UNBOUNDED, config.max_margin, -g_norm * (beta_m + gamma_m * st.s_min))
 
   # The main walk's end with the replay's derivatives (values: the loop's).
   r_alpha, r_dalpha, r_time, r_acc = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d, zero), w,
-                                                lp_walk.t_row, layout, config.max_alpha)
+                                                lp_walk.t_row, layout, config.max_alpha, P)
 
   # Stage 5: C3.3, the paper's suggestion: restart from the stop with the
   # velocity reversed, up to config.max_reversals times. The restarts start
@@ -513,9 +525,9 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   a_static_d = jnp.where(zero_vel[:, None], 0.0, -b1_d)
   s_min, margin_32_d = _loop_values(
       _c32_path, (st.s_min, margin_32), (W_static_d, W_d, a_static_d, a_walk_d, b0_d, b1_d, g_norm_d),
-      (st.basis_min, st.t_row_min, wm.lp.basis, wm.lp.t_row))
+      (st.basis_min[:, :layout.n_rows], st.t_row_min, wm.lp.basis[:, :layout.n_rows], wm.lp.t_row))
   b_alpha, b_dalpha, b_time, _ = _walk_path((W_d, a_walk_d, b0_d, b1_d, g_norm_d, speed_d, s_min), wb, wb.lp.t_row,
-                                            layout, config.max_alpha, False)
+                                            layout, config.max_alpha, P, False)
   c321 = (status == S.C3_2_1) & (wm.out != _UNBOUNDED)
   margin = jnp.where(c321, margin_32_d, jnp.where(back & (status == S.C2), -b_dalpha, margin))
   wb = wb._replace(alpha=jnp.where(back, b_alpha, wb.alpha), dalpha=jnp.where(back, b_dalpha, wb.dalpha),
@@ -630,7 +642,7 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
   code = jnp.where(alive, _REV_UNRESOLVED, _REV_NONE).astype(jnp.int32)
   out = _Reversal(code=code, margin=zero, com=origin, com_vel=jnp.zeros_like(origin), time=time, n_pivots=i0,
                   n_pieces=i0)
-  init = jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, None, None, None))
+  init = jax.vmap(functools.partial(simplex.init, width=ctx.layout.width), in_axes=(0, 0, 0, 0, None, None, None))
   sg = jax.lax.stop_gradient
 
   def restart(carry, _):
@@ -640,20 +652,19 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
     out, c_r, v_r, lo_r, hi_r, live = carry
     data = walk_lp_data(contacts, c_r, v_r, g_hat, flywheel)
 
+    start = lambda: init(*(sg(x) for x in data), 0.0, 1.0, ctx.tol)
+
     def walk(_):
-      lp = init(*(sg(x) for x in data), 0.0, 1.0, ctx.tol)
-      return _run_walk(_new_walk(lp, zero, live, P), sg(g_norm), zero + ctx.max_alpha, True, ctx, cap)
+      return _run_walk(_new_walk(start(), zero, live, ctx), sg(g_norm), zero + ctx.max_alpha, True, ctx, cap)
 
     def skip(_):
-      n = ctx.layout.n_cols
-      lp = simplex.LP(T=jnp.zeros((B, ctx.layout.row_d2 + 1, n), dt),
-                      basis=jnp.zeros((B, ctx.layout.n_rows), jnp.int32), t_row=i0, has_t=jnp.zeros(B, bool))
-      return _new_walk(lp, zero, jnp.zeros(B, bool), P)
+      lp = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(start))
+      return _new_walk(lp, zero, jnp.zeros(B, bool), ctx)
 
     wr = jax.lax.cond(jnp.any(live), walk, skip, None)
     # The loop's values with the replay's derivatives, as for the main walk
     # (a restart starts at rest: speed 0, no tangent).
-    az, dz, tz, acc = _walk_path((*data, g_norm, zero, zero), wr, wr.lp.t_row, ctx.layout, ctx.max_alpha)
+    az, dz, tz, acc = _walk_path((*data, g_norm, zero, zero), wr, wr.lp.t_row, ctx.layout, ctx.max_alpha, P)
     tol_a = ctx.tol * (1.0 + jnp.abs(az))
     stop = live & ((wr.out == _STOP) | (wr.out == _UNBOUNDED))
     in_s = stop & (lo_r - tol_a <= az) & (az <= hi_r + tol_a)
@@ -685,20 +696,16 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
 def _loop(body, carry, running, cap, args, ctx: _Ctx, name: str):
   """``_masked_while`` of ``body(carry, *args, ctx=...)`` (per state), or its kernel (``ctx.kernel``) named ``name``.
 
-  The kernel's body works on the carry's LPs made narrow (``simplex.Layout.width``:
-  the lam columns padded to a power of two, one-hot reads), and they come back
-  widened into the tableaux they came from.
+  With kernels the carry's LPs are narrow and padded from ``simplex.init`` on
+  (``ctx.layout.width``: the lam columns padded to a power of two, one-hot
+  reads), and so are its walk records (``_new_walk``), so that the kernel's
+  padding and cropping are no-ops and no stage writes a full tableau.
   """
   if not ctx.kernel:
     return _masked_while(jax.vmap(functools.partial(body, ctx=ctx)), carry, running, cap, args, ctx.compact)
-  lay = ctx.layout
-  padded = ctx._replace(layout=lay._replace(width=_kernel_loop.pow2(lay.n_lam)))
-  live, step = _masked_step(jax.vmap(functools.partial(body, ctx=padded)), running, cap)
-  is_lp = lambda x: isinstance(x, simplex.LP)
-  narrow = jax.tree_util.tree_map(lambda x: simplex.narrow(x, lay) if is_lp(x) else x, carry, is_leaf=is_lp)
-  out = _kernel_loop.masked_while(live, step, narrow, args, block=ctx.kernel, num_warps=ctx.warps,
-                                  name=f"capjax_{name}")
-  return jax.tree_util.tree_map(lambda y, x: simplex.widen(y, x, lay) if is_lp(y) else y, out, carry, is_leaf=is_lp)
+  live, step = _masked_step(jax.vmap(functools.partial(body, ctx=ctx)), running, cap)
+  return _kernel_loop.masked_while(live, step, carry, args, block=ctx.kernel, num_warps=ctx.warps,
+                                   name=f"capjax_{name}")
 
 
 def _masked_step(body, running, cap):

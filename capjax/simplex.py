@@ -129,22 +129,12 @@ class LP(NamedTuple):
 def narrow(lp: LP, layout: Layout) -> LP:
   """A full tableau's LP (any batch shape) as a narrow one: ``T``'s lam columns, the basic values apart.
 
-  The narrow ``T`` is not padded here (``_kernel_loop.masked_while`` pads it).
+  Not padded (``T`` has ``n_lam`` columns, ``basis`` ``m`` entries). The engine's
+  kernels start from ``init(..., width=...)``, which builds the padded narrow LP
+  directly; this is its definition (tests compare the two).
   """
   T = lp.T
   return lp._replace(T=T[..., :layout.n_lam], rhs0=T[..., layout.col_rhs0], rhs1=T[..., layout.col_rhs1])
-
-
-def widen(lp: LP, full: LP, layout: Layout) -> LP:
-  """A narrow LP written back into the full tableau ``full`` that it came from (``narrow``).
-
-  ``t``'s and the artificials' columns are left as they were in ``full``,
-  stale: nothing reads them after :func:`init` (pricing, ratio tests and
-  pivots read only lam columns, the basic values and the cost rows).
-  """
-  T = full.T.at[..., :layout.n_lam].set(lp.T)  # (the kernel's padding is cropped off already)
-  T = T.at[..., layout.col_rhs0].set(lp.rhs0).at[..., layout.col_rhs1].set(lp.rhs1)
-  return LP(T=T, basis=lp.basis, t_row=lp.t_row, has_t=lp.has_t)
 
 
 def _index_of(x, best):
@@ -298,7 +288,7 @@ def rhs(lp: LP, layout: Layout, theta: jax.Array) -> jax.Array:
   return x0 + theta * x1
 
 
-def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
+def init(W, a, b0, b1, theta0, sigma, tol, width: int = 0) -> LP:
   """The starting tableau: ``t`` basic, artificials basic in the other rows.
 
   ``t`` is pivoted in on the row where ``|a|`` is largest; the remaining rows are
@@ -309,37 +299,59 @@ def init(W, a, b0, b1, theta0, sigma, tol) -> LP:
 
   Args:
     W: ``(m, N)``; a, b0, b1: ``(m,)`` (``m = 6``, or 7 with a flywheel); theta0, sigma: scalars.
+    width: 0 for the full tableau; else the narrow LP of a loop kernel (:class:`Layout` ``width``, at least
+      ``N``): ``T`` the lam columns padded with zero columns to ``width``, the basic values in ``rhs0`` /
+      ``rhs1`` and the basis with one (dead, 0) entry per cost row, so ``m + 2`` entries each. The same values
+      as :func:`narrow` of the full LP, built without it: neither the artificials' columns nor ``t``'s are
+      kept (nothing reads them after this), so there is no full tableau to write, slice and write back.
   """
   n = W.shape[1]
   layout = Layout(n, W.shape[0])
   m = layout.n_rows
   dt = W.dtype
-  T = jnp.concatenate([W, a[:, None], jnp.eye(m, dtype=dt), b0[:, None], b1[:, None]], axis=1)
-  T = jnp.concatenate([T, jnp.zeros((2, layout.n_cols), dt)], axis=0)
+  rows = jnp.arange(m)
   basis = layout.col_art + jnp.arange(m, dtype=jnp.int32)
   r = argmax(jnp.abs(a))
   has_t = jnp.abs(a[r]) > tol
-  T = pivot(T, r, layout.col_t, has_t)
-  basis = jnp.where(has_t & (jnp.arange(m) == r), layout.col_t, basis).astype(jnp.int32)
+  is_t_row = has_t & (rows == r)
+  # The columns carried here: the full tableau's, or the narrow LP's
+  # [lam | zero padding | t | b0 | b1] (t's column only until it is pivoted in).
+  if width:
+    if width < n:
+      raise ValueError(f"width {width} is narrower than the {n} lam columns")
+    parts = [W, jnp.zeros((m, width - n), dt), a[:, None], b0[:, None], b1[:, None]]
+    col_t, col_rhs0, col_rhs1 = width, width + 1, width + 2
+    is_art_col = jnp.zeros(width + 3, bool)
+  else:
+    parts = [W, a[:, None], jnp.eye(m, dtype=dt), b0[:, None], b1[:, None]]
+    col_t, col_rhs0, col_rhs1 = layout.col_t, layout.col_rhs0, layout.col_rhs1
+    is_art_col = layout.is_art_index(jnp.arange(layout.n_cols))
+  T = jnp.concatenate(parts, axis=1)
+  T = pivot(T, r, col_t, has_t)
+  basis = jnp.where(is_t_row, layout.col_t, basis).astype(jnp.int32)
   # Flip rows (except t's) with negative rhs; their artificial column is e_i,
   # so flipping the artificial's sign with the row keeps it +e_i.
-  x = T[:m, layout.col_rhs0] + theta0 * T[:m, layout.col_rhs1]
-  is_t_row = has_t & (jnp.arange(m) == r)
+  x = T[:, col_rhs0] + theta0 * T[:, col_rhs1]
   s = jnp.where(is_t_row | (x >= 0), 1.0, -1.0).astype(dt)
-  T = T.at[:m].multiply(s[:, None])
-  art_cols = layout.col_art + jnp.arange(m)
-  T = T.at[jnp.arange(m), art_cols].set(jnp.where(is_t_row, T[jnp.arange(m), art_cols], 1.0))
+  T = T * s[:, None]
+  # (Selections, not scatters: one fusion on an accelerator.)
+  # (m, cols): each row's artificial (none in the narrow columns)
+  art_row = is_art_col[None, :] & (jnp.arange(T.shape[1])[None, :] - layout.col_art == rows[:, None])
+  T = jnp.where(art_row & ~is_t_row[:, None], 1.0, T)
   # Phase-1 costs: 1 on the artificials of the non-t rows.
-  c1 = jnp.zeros(layout.n_cols, dt).at[art_cols].set(jnp.where(is_t_row, 0.0, 1.0))
+  c1 = jnp.where(is_art_col & ~jnp.any(art_row & is_t_row[:, None], axis=0), 1.0, 0.0).astype(dt)
   cb1 = jnp.where(is_t_row, 0.0, 1.0).astype(dt)
-  d1 = c1 - cb1 @ T[:m]
+  d1 = c1 - cb1 @ T
   # Phase-2 costs: sigma on t, which is basic in row r.
-  c2 = jnp.zeros(layout.n_cols, dt).at[layout.col_t].set(sigma)
+  c2 = jnp.where(jnp.arange(T.shape[1]) == col_t, sigma, 0.0).astype(dt)
   cb2 = jnp.where(is_t_row, sigma, 0.0).astype(dt)
-  d2 = c2 - cb2 @ T[:m]
+  d2 = c2 - cb2 @ T
   # The rhs entries of the cost rows are objective values we never read.
-  T = T.at[layout.row_d1].set(d1).at[layout.row_d2].set(d2)
-  return LP(T=T, basis=basis, t_row=r, has_t=has_t)
+  T = jnp.concatenate([T, d1[None], d2[None]], axis=0)
+  if not width:
+    return LP(T=T, basis=basis, t_row=r, has_t=has_t)
+  return LP(T=T[:, :width], basis=jnp.concatenate([basis, jnp.zeros(2, jnp.int32)]), t_row=r, has_t=has_t,
+            rhs0=T[:, col_rhs0], rhs1=T[:, col_rhs1])
 
 
 class Choice(NamedTuple):

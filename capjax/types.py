@@ -182,9 +182,9 @@ _AUTO_COMPACT_FROM = {"cpu": 4096, "accelerator": 1 << 18}
 #: Device bytes per state of a compiled chunk (its arguments, outputs and temporaries) as
 #: ``itemsize * (a * K + b) + c``, for (no flywheel, flywheel): XLA's buffer assignment of the
 #: forward program, ``scripts/memory.py`` on the CPU, fitted to K = 4-16 in float32 and float64
-#: (exact to 0.3%; docs/benchmarks.md item 20). Independent of ``max_pieces`` there: the recorded
+#: (exact to 0.3%; docs/benchmarks.md item 20; refitted in item 27, to 0.11%). Independent of ``max_pieces`` there: the recorded
 #: bases are dead in a forward call, and XLA drops them; a derivative's program holds more.
-_BYTES_PER_STATE = {False: (142, 333, 209), True: (186, 780, 186)}
+_BYTES_PER_STATE = {False: (134, 282, 212), True: (178, 706, 181)}
 #: A chunk's states on an accelerator take at most this many bytes (with the batch's own inputs and
 #: outputs, a batch of 1e6 states then fits in 8 GB).
 _ACCELERATOR_CHUNK_BYTES = 7e9
@@ -257,13 +257,14 @@ class Config:
       (no tail to compact; ``compact`` is then unused). The same steps and
       results as the XLA loops, up to rounding (the kernel's reads are
       one-hot sums; on an H100, 1e6 states: bitwise equal in float32, the
-      same statuses and margins within 5e-15 relative in float64). Made for GPUs
+      same statuses and margins within 5e-15 relative in float64; on an
+      H200, bitwise equal in both, ``docs/benchmarks.md`` item 27). Made for GPUs
       (Triton); elsewhere it runs in Pallas's interpret mode, which is slow
       (for tests). Not with a flywheel (its 7 rows, a 9-row tableau, have
       no power-of-two shape): such states use XLA loops. ``None`` (default): 1
-      on a GPU (on one H100 at batch 1e6, two feet: 3.0x the XLA loops'
-      states/s in float32 and 2.0x in float64), else 0;
-      ``docs/benchmarks.md`` items 23-24. Like the chunk, it follows JAX's
+      on a GPU (on one H200 at batch 1e6, two feet: 3.1x the XLA loops'
+      states/s in float32 and 1.75x in float64), else 0;
+      ``docs/benchmarks.md`` items 23-24, 27. Like the chunk, it follows JAX's
       default backend when the engine is traced: a call placed on the CPU
       while a GPU is the default backend needs ``kernel_block=0``.
     kernel_warps: Triton warps per kernel instance (1 was the fastest of 1-4).
@@ -315,9 +316,12 @@ class Config:
     states in flight), as XLA's buffer assignment gives them (measured on the
     CPU, ``scripts/memory.py``); a batch of ``n`` states in chunks of ``m``
     needs about ``m * bytes_per_state`` plus its own inputs and outputs.
-    ``kernel``: the loops run as kernels (:meth:`kernel`), whose padded copies
-    of the carry double it (on an H200: 11,265 B per float32 state of two
-    feet against 5,706 with XLA loops, ``docs/benchmarks.md`` item 23).
+    ``kernel``: the loops run as kernels (:meth:`kernel`): twice that, the
+    measure of item 23's kernels, which held padded copies of the carry (on an
+    H200: 11,265 B per float32 state of two feet against 5,706 with XLA loops;
+    ``docs/benchmarks.md`` item 23). Since item 27 they hold none, and 1e6
+    float32 states in chunks of 2**19 took 5,026 B per state there, so this is
+    a loose bound, kept because the chunk sizes it gives were measured.
     """
     a, b, c = _BYTES_PER_STATE[self.angular_momentum_rate_max > 0]
     return (2 if kernel else 1) * (jnp.dtype(dtype).itemsize * (a * k + b) + c)

@@ -103,6 +103,37 @@ def test_pivot_row_scale_and_after_change_nothing_but_the_rows():
   np.testing.assert_array_equal(np.asarray(fn(T, False)), np.asarray(T * s[:, None]))
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_narrow_init_is_the_narrowed_full_init(dtype):
+  # The loop kernels' LP, built without the full tableau, holds the full one's
+  # lam columns (zero columns after them), basic values and basis, bitwise:
+  # 300 random LPs in one jitted batch, a tenth of them without t (a = 0).
+  rng = np.random.default_rng(7)
+  n, B = 32, 300
+  W, a, b0, b1 = (rng.normal(size=s).astype(dtype) for s in [(B, 6, n), (B, 6), (B, 6), (B, 6)])
+  a[::10] = 0.0
+  a[1::10, 2] = 40.0  # t's row by the largest |a| entry, not the first
+  theta0, sigma = rng.normal(size=B).astype(dtype), np.where(np.arange(B) % 2, 1.0, -1.0).astype(dtype)
+  lay = simplex.Layout(n)
+  fn = jax.jit(jax.vmap(simplex.init, in_axes=(0, 0, 0, 0, 0, 0, None)))
+  full = fn(W, a, b0, b1, theta0, sigma, 1e-9)
+  assert full.T.shape == (B, 8, lay.n_cols) and full.rhs0 is None
+  want = simplex.narrow(full, lay)
+  for width in (32, 64):
+    got = jax.jit(jax.vmap(functools.partial(simplex.init, width=width), in_axes=(0, 0, 0, 0, 0, 0, None)))(
+        W, a, b0, b1, theta0, sigma, 1e-9)
+    assert got.T.shape == (B, 8, width) and got.basis.shape == (B, 8)
+    np.testing.assert_array_equal(np.asarray(got.T[..., :n]), np.asarray(want.T))
+    assert not np.any(np.asarray(got.T[..., n:]))
+    for name in ("rhs0", "rhs1", "t_row", "has_t"):
+      np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)))
+    np.testing.assert_array_equal(np.asarray(got.basis[:, :6]), np.asarray(want.basis))
+    assert not np.any(np.asarray(got.basis[:, 6:]))
+  assert 0 < int(np.sum(np.asarray(full.has_t))) < B
+  with pytest.raises(ValueError, match="narrower"):
+    simplex.init(W[0], a[0], b0[0], b1[0], 0.0, 1.0, 1e-9, width=16)
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int32, np.bool_])
 def test_argmin_argmax_pick_the_index_numpy_picks(dtype):
   # The engine's choices are two plain reductions instead of jnp.argmin's
