@@ -334,7 +334,7 @@ def init(W, a, b0, b1, theta0, sigma, tol, width: int = 0) -> LP:
   x = T[:, col_rhs0] + theta0 * T[:, col_rhs1]
   s = jnp.where(is_t_row | (x >= 0), 1.0, -1.0).astype(dt)
   T = T * s[:, None]
-  # (Selections, not scatters: one fusion on an accelerator.)
+  # (Selections, not scatters: they fuse with the elementwise work around them.)
   # (m, cols): each row's artificial (none in the narrow columns)
   art_row = is_art_col[None, :] & (jnp.arange(T.shape[1])[None, :] - layout.col_art == rows[:, None])
   T = jnp.where(art_row & ~is_t_row[:, None], 1.0, T)
