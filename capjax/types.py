@@ -182,8 +182,9 @@ _AUTO_COMPACT_FROM = {"cpu": 4096, "accelerator": 1 << 18}
 #: Device bytes per state of a compiled chunk (its arguments, outputs and temporaries) as
 #: ``itemsize * (a * K + b) + c``, for (no flywheel, flywheel): XLA's buffer assignment of the
 #: forward program, ``scripts/memory.py`` on the CPU, fitted to K = 4-16 in float32 and float64
-#: (exact to 0.3%; docs/benchmarks.md item 20; refitted in item 27, to 0.11%). Independent of ``max_pieces`` there: the recorded
-#: bases are dead in a forward call, and XLA drops them; a derivative's program holds more.
+#: (exact to 0.3%; docs/benchmarks.md item 20; refitted in item 27, to 0.11%). Independent of
+#: ``max_pieces`` there: the recorded bases are dead in a forward call, and XLA drops them; a
+#: derivative's program holds more.
 _BYTES_PER_STATE = {False: (134, 282, 212), True: (178, 706, 181)}
 #: A chunk's states on an accelerator take at most this many bytes (with the batch's own inputs and
 #: outputs, a batch of 1e6 states then fits in 8 GB).
