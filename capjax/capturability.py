@@ -386,6 +386,11 @@ def walk_lp_data(contacts: Contacts, com, v, g_hat, flywheel=None):
   return W7, jnp.concatenate([a, zero], -1), jnp.concatenate([b0, one], -1), jnp.concatenate([b1, zero], -1)
 
 
+def _batched_init(layout: simplex.Layout):
+  """``simplex.init`` over a batch of LPs (shared ``theta0``, ``sigma``, ``tol``), narrow where ``layout`` is."""
+  return jax.vmap(functools.partial(simplex.init, width=layout.width), in_axes=(0, 0, 0, 0, None, None, None))
+
+
 def _without_flywheel(W, K: int):
   """``W`` of :func:`walk_lp_data` with the flywheel's rates set to 0 (its columns then only fill the 7th row)."""
   return W.at[..., 3:6, 4 * K:].set(0.0) if W.shape[-2] > simplex.N_ROWS else W
@@ -421,7 +426,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   W, b0, b1, a_walk, g_norm_d, speed_d = sg(W_d), sg(b0_d), sg(b1_d), sg(a_walk_d), g_norm, speed
   W_static = sg(W_static_d)
   g_norm, speed = sg(g_norm), sg(speed)
-  init = jax.vmap(functools.partial(simplex.init, width=lay.width), in_axes=(0, 0, 0, 0, None, None, None))
+  init = _batched_init(lay)
   B = com.shape[0]
   zero = jnp.zeros(B, dt)
   i0 = jnp.zeros(B, jnp.int32)
@@ -642,7 +647,7 @@ def _reversals(contacts, origin, direction, lo, hi, time, alive, g_hat, g_norm, 
   code = jnp.where(alive, _REV_UNRESOLVED, _REV_NONE).astype(jnp.int32)
   out = _Reversal(code=code, margin=zero, com=origin, com_vel=jnp.zeros_like(origin), time=time, n_pivots=i0,
                   n_pieces=i0)
-  init = jax.vmap(functools.partial(simplex.init, width=ctx.layout.width), in_axes=(0, 0, 0, 0, None, None, None))
+  init = _batched_init(ctx.layout)
   sg = jax.lax.stop_gradient
 
   def restart(carry, _):

@@ -335,11 +335,12 @@ def init(W, a, b0, b1, theta0, sigma, tol, width: int = 0) -> LP:
   s = jnp.where(is_t_row | (x >= 0), 1.0, -1.0).astype(dt)
   T = T * s[:, None]
   # (Selections, not scatters: they fuse with the elementwise work around them.)
-  # (m, cols): each row's artificial (none in the narrow columns)
-  art_row = is_art_col[None, :] & (jnp.arange(T.shape[1])[None, :] - layout.col_art == rows[:, None])
-  T = jnp.where(art_row & ~is_t_row[:, None], 1.0, T)
+  # (m, cols): the artificial of each row but t's (none in the narrow columns)
+  own_art = (is_art_col[None, :] & (jnp.arange(T.shape[1])[None, :] - layout.col_art == rows[:, None])
+             & ~is_t_row[:, None])
+  T = jnp.where(own_art, 1.0, T)
   # Phase-1 costs: 1 on the artificials of the non-t rows.
-  c1 = jnp.where(is_art_col & ~jnp.any(art_row & is_t_row[:, None], axis=0), 1.0, 0.0).astype(dt)
+  c1 = jnp.any(own_art, axis=0).astype(dt)
   cb1 = jnp.where(is_t_row, 0.0, 1.0).astype(dt)
   d1 = c1 - cb1 @ T
   # Phase-2 costs: sigma on t, which is basic in row r.
