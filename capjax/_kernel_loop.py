@@ -49,6 +49,43 @@ def _pad(x, Bp):
   return jnp.pad(x, [(0, 0)] + [(0, pow2(d) - d) for d in x.shape[1:]])
 
 
+def when(pred, fn, default, *ops):
+  """``fn(*ops)`` for a state where ``pred`` holds, skipped by a block of states where it holds for none.
+
+  For the per-state bodies of kernel loops, which run vmapped over a block of
+  states. Unbatched it is ``lax.cond(pred, fn, default, *ops)``; vmapped, one
+  branch for the whole batch: ``fn`` (vmapped) if ``pred`` holds for any of
+  its states, else ``default``. In a kernel that is a real branch (Triton's
+  ``scf.if``, uniform across the instance's threads), so with one state per
+  instance an iteration pays only for the steps its state takes (a pivot or
+  an event, primal or dual pricing) instead of computing all and selecting.
+  Where ``pred`` is False the result is ``fn``'s or ``default``'s: callers use
+  it only where ``pred`` holds (or pass a ``default`` equal to ``fn`` there).
+
+  Args:
+    pred: bool scalar (per state).
+    fn, default: ``f(*ops) -> pytree``, the same shapes and dtypes; ``default=None``: zeros.
+    ops: arrays (pytrees) ``fn`` reads; ``fn`` may close over static values only.
+  """
+  if default is None:
+    default = lambda *o: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *o))
+
+  @jax.custom_batching.custom_vmap
+  def branch(pred, ops):
+    return jax.lax.cond(pred, lambda o: fn(*o), lambda o: default(*o), ops)
+
+  @branch.def_vmap
+  def _batched(axis_size, in_batched, pred, ops):
+    pred_b, ops_b = in_batched
+    full = lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+    ops = jax.tree_util.tree_map(full, ops, ops_b)
+    anyp = jnp.max(full(pred, pred_b).astype(jnp.int32)) > 0  # (Triton reduces no booleans)
+    out = jax.lax.cond(anyp, lambda o: jax.vmap(fn)(*o), lambda o: jax.vmap(default)(*o), ops)
+    return out, jax.tree_util.tree_map(lambda _: True, out)
+
+  return branch(pred, ops)
+
+
 def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, interpret=None,
                  name: str = "masked_while"):
   """``while any(live(carry)): carry = step(carry, *args)``, as one Pallas kernel over blocks of states.

@@ -101,9 +101,77 @@ class _Ctx(NamedTuple):
   kernel: int = 0  # Config.kernel_block: states per loop kernel instance (0: XLA loops)
   warps: int = 1  # Config.kernel_warps
 
+  @property
+  def branch(self):
+    """:func:`_when` for this context, as a ``branch(pred, fn, default, *ops)`` for ``simplex``'s choices."""
+    return functools.partial(_when, self)
+
+
+def _when(ctx: _Ctx, pred, fn, default, *ops):
+  """``fn(*ops)``, needed only where ``pred`` holds: a kernel's block skips it when no state needs it.
+
+  (:func:`capjax._kernel_loop.when`.) An XLA loop's batch always has a state
+  that needs it, and computing it costs less there than a branch: it runs
+  ``fn``.
+  """
+  return _kernel_loop.when(pred, fn, default, *ops) if ctx.kernel else fn(*ops)
+
+
+class _Event(NamedTuple):
+  """The integration of a walk's current piece (one state): what ``_walk_body`` does at an event."""
+
+  beta_n: jax.Array  # t* = beta_n + gamma_n alpha on the basis, in units of |g|
+  gamma_n: jax.Array
+  a0: jax.Array  # ddalpha at the start of the piece [m/s^2]
+  gamma: jax.Array  # its slope [1/s^2]
+  end: jax.Array  # where the basis stops being feasible
+  block: jax.Array  # the row that blocks there
+  piece: integrate.Piece  # the piece integrated up to end (or C1's alpha_star, or target)
+  c1_now: jax.Array  # Algorithm 1's C1 holds at the start of the piece (always False for Algorithm 2)
+  c1_end: jax.Array  # C1 (Algorithm 2: s_min reached) at the end of the piece
+  out: jax.Array  # the walk's outcome if the piece is the last: _STOP, _C1, or _RUN
+  kind: jax.Array  # how the piece ended: _END_*
+
+
+def _event(lp, alpha, dalpha, g_norm, target, is_min: bool, ctx: _Ctx) -> _Event:
+  """Integrates the current piece of ``ddalpha_min`` / ``ddalpha_max`` from ``alpha`` at speed ``dalpha``."""
+  lay, tol = ctx.layout, ctx.tol
+  beta_n, gamma_n = simplex.t_value(lp, lay)
+  a0 = g_norm * (beta_n + gamma_n * alpha)
+  gamma = g_norm * gamma_n
+  end, block = simplex.piece_end(lp, lay, alpha, tol, ctx.max_alpha)
+  if is_min:
+    # Algorithm 1, C1: the deceleration is gone for good, now or at alpha_star.
+    c1_now = (gamma >= 0) & (a0 >= -tol * g_norm)
+    trunc = (gamma > 0) & (a0 < 0)
+    alpha_star = alpha - a0 / jnp.where(trunc, gamma, 1.0)
+    c1_end = trunc & (alpha_star <= end)
+    end_eff = jnp.where(c1_end, alpha_star, end)
+  else:
+    # Algorithm 2 succeeds once alpha reaches s_min.
+    c1_now = jnp.zeros((), bool)
+    c1_end = target <= end
+    end_eff = jnp.minimum(end, target)
+  p = integrate.piece(dalpha, a0, gamma, jnp.maximum(end_eff - alpha, 0.0))
+  # C1 / reaching s_min at the end of the piece; no stop and no end at all
+  # cannot happen in exact arithmetic: call it divergence (C1).
+  at_end = ~p.stopped & (c1_end | (end_eff >= ctx.max_alpha))
+  out = jnp.where(p.stopped, _STOP, jnp.where(at_end, _C1, _RUN))
+  if is_min:
+    out = jnp.where(c1_now, _C1, out)
+  kind = jnp.where(p.stopped, _END_STOP, jnp.where(c1_end, _END_C1, jnp.where(at_end, _END_OTHER, _END_BREAK)))
+  i32 = lambda x: jnp.asarray(x, jnp.int32)
+  return _Event(beta_n=beta_n, gamma_n=gamma_n, a0=a0, gamma=gamma, end=end, block=i32(block), piece=p,
+                c1_now=c1_now, c1_end=c1_end, out=i32(out), kind=i32(kind))
+
 
 def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
-  """One pivot or one event of a walk; ``target`` caps alpha (``s_min`` for Algorithm 2)."""
+  """One pivot or one event of a walk; ``target`` caps alpha (``s_min`` for Algorithm 2).
+
+  Each part (primal pricing, dual pricing, the event, the pivot, the records)
+  is computed only where the state needs it (:func:`_when`); that changes
+  what a kernel computes, not the result.
+  """
   lay, tol = ctx.layout, ctx.tol
   lp = w.lp
   bland = w.degen >= ctx.bland_after
@@ -113,12 +181,14 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   # knowing that first lets one primal pricing serve phase 1 or phase 2, and a
   # state pass from phase 1 through phase 2 to the dual repair in one iteration.
   p1 = (w.mode == PRIMAL1) & (simplex.phase1_infeasibility(lp, lay, w.alpha) > 10 * tol)
-  pc = simplex.primal_choice(lp, lay, p1, w.alpha, bland, tol)
+  pc = _when(ctx, w.mode != DUAL, lambda lp, p1, alpha, bland: simplex.primal_choice(lp, lay, p1, alpha, bland, tol),
+             None, lp, p1, w.alpha, bland)
   infeasible = p1 & (pc.done | pc.fail)
   in_p2 = ~p1 & (w.mode != DUAL)
   unbounded = in_p2 & pc.fail
   in_dual = (w.mode == DUAL) | (in_p2 & pc.done)
-  dc = simplex.dual_choice(lp, lay, w.alpha, bland, tol)
+  dc = _when(ctx, in_dual, lambda lp, alpha, bland: simplex.dual_choice(lp, lay, alpha, bland, tol, ctx.branch),
+             None, lp, w.alpha, bland)
   infeasible = infeasible | (in_dual & dc.fail)
   ready = in_dual & dc.done
 
@@ -130,62 +200,51 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   degenerate = jnp.where(use_p, pc.degenerate, dc.degenerate)
   mode = jnp.where(use_p & p1, PRIMAL1, jnp.where(use_p, PRIMAL2, DUAL))
 
-  # The event: integrate the current piece of ddalpha_min / ddalpha_max.
-  beta_n, gamma_n = simplex.t_value(lp, lay)
-  a0 = g_norm * (beta_n + gamma_n * w.alpha)  # ddalpha at the start of the piece [m/s^2]
-  gamma = g_norm * gamma_n  # its slope [1/s^2]
-  end, block = simplex.piece_end(lp, lay, w.alpha, tol, ctx.max_alpha)
-  if is_min:
-    # Algorithm 1, C1: the deceleration is gone for good, now or at alpha_star.
-    c1_now = (gamma >= 0) & (a0 >= -tol * g_norm)
-    trunc = (gamma > 0) & (a0 < 0)
-    alpha_star = w.alpha - a0 / jnp.where(trunc, gamma, 1.0)
-    c1_end = trunc & (alpha_star <= end)
-    end_eff = jnp.where(c1_end, alpha_star, end)
-  else:
-    # Algorithm 2 succeeds once alpha reaches s_min.
-    c1_now = None  # (not a constant False: Triton lowers no "not" of a constant)
-    c1_end = target <= end
-    end_eff = jnp.minimum(end, target)
-  p = integrate.piece(w.dalpha, a0, gamma, jnp.maximum(end_eff - w.alpha, 0.0))
-  alpha1 = w.alpha + p.du
-  # C1 / reaching s_min at the end of the piece; no stop and no end at all
-  # cannot happen in exact arithmetic: call it divergence (C1).
-  at_end = ~p.stopped & (c1_end | (end_eff >= ctx.max_alpha))
-  step_out = jnp.where(p.stopped, _STOP, jnp.where(at_end, _C1, _RUN))
-  step_out = step_out if c1_now is None else jnp.where(c1_now, _C1, step_out)
-  kind = jnp.where(p.stopped, _END_STOP, jnp.where(c1_end, _END_C1, jnp.where(at_end, _END_OTHER, _END_BREAK)))
-  # Field by field: the tableau changes only by the (masked) pivot.
+  # The event (no pivot, a primal feasible basis): integrate the current piece.
   step = ready & ~do
-  move = step if c1_now is None else step & ~c1_now  # a piece is integrated (and recorded)
-  P = ctx.pieces or w.bases.shape[0]
-  slot = (jnp.arange(w.bases.shape[0]) == jnp.minimum(w.n_pieces, P - 1)) & move
+  ev = _when(ctx, step, functools.partial(_event, is_min=is_min, ctx=ctx), None, lp, w.alpha, w.dalpha, g_norm,
+             target)
+  p = ev.piece
+  move = step & ~ev.c1_now if is_min else step  # a piece is integrated (and recorded)
   end_now = ~do & (unbounded | infeasible)
-  out = jnp.where(do, w.out, jnp.where(end_now, jnp.where(unbounded, _UNBOUNDED, _C2), jnp.where(step, step_out, w.out)))
-  kinds = jnp.where(slot, kind, w.kinds)
-  if is_min:
-    # C1 at the start of a piece: the last piece's breakpoint is where
-    # ddalpha_min reached 0. That coincidence is common (the pyramid's
-    # generator weights at a corner cancel as the horizontal force does), and
-    # there the end moves like the zero of ddalpha_min, not like the
-    # breakpoint: with the data perturbed either way the walk still ends where
-    # ddalpha_min = 0. The replay follows that zero.
-    last = (jnp.arange(w.bases.shape[0]) == w.n_pieces - 1) & step & c1_now & (kinds == _END_BREAK)
-    kinds = jnp.where(last, _END_C1, kinds)
+  ended = jnp.where(end_now, jnp.where(unbounded, _UNBOUNDED, _C2), jnp.where(step, ev.out, w.out))
+  out = jnp.where(do, w.out, ended)
+
+  def record(bases, blocks, kinds, basis, n_pieces, move, step, c1_now, block, kind):
+    P = ctx.pieces or bases.shape[0]
+    slot = (jnp.arange(bases.shape[0]) == jnp.minimum(n_pieces, P - 1)) & move
+    kinds = jnp.where(slot, kind, kinds)
+    if is_min:
+      # C1 at the start of a piece: the last piece's breakpoint is where
+      # ddalpha_min reached 0. That coincidence is common (the pyramid's
+      # generator weights at a corner cancel as the horizontal force does), and
+      # there the end moves like the zero of ddalpha_min, not like the
+      # breakpoint: with the data perturbed either way the walk still ends where
+      # ddalpha_min = 0. The replay follows that zero.
+      last = (jnp.arange(bases.shape[0]) == n_pieces - 1) & step & c1_now & (kinds == _END_BREAK)
+      kinds = jnp.where(last, _END_C1, kinds)
+    return (jnp.where(slot[:, None], basis[None, :], bases), jnp.where(slot, block, blocks), kinds)
+
+  bases, blocks, kinds = _when(ctx, step, record, lambda *a: a[:3], w.bases, w.blocks, w.kinds, lp.basis,
+                               w.n_pieces, move, step, ev.c1_now, ev.block, ev.kind)
+  # The pivot (a no-op where not do); a full tableau's waits for the event's reads (simplex.pivot's after).
+  after = () if lay.padded else (ev.beta_n, ev.gamma_n, ev.end)
+  lp = _when(ctx, do, lambda lp, r, j, do, after: simplex.apply(lp, r, j, do, after=after, layout=lay),
+             lambda lp, *_: lp, lp, r, j, do, after)
   return w._replace(
-      lp=simplex.apply(lp, r, j, do, after=(beta_n, gamma_n, end), layout=lay),
+      lp=lp,
       mode=i32(jnp.where(do, mode, jnp.where(step, DUAL, w.mode))),
-      alpha=jnp.where(move, alpha1, w.alpha),
+      alpha=jnp.where(move, w.alpha + p.du, w.alpha),
       dalpha=jnp.where(move, p.dalpha, w.dalpha),
       time=jnp.where(move, w.time + p.dt, w.time),
-      acc=jnp.where(step, a0 + gamma * p.du, w.acc),
+      acc=jnp.where(step, ev.a0 + ev.gamma * p.du, w.acc),
       degen=jnp.where(do, jnp.where(degenerate, w.degen + 1, 0), w.degen),
       out=i32(out),
       n_pivots=w.n_pivots + do.astype(jnp.int32),
       n_pieces=w.n_pieces + move.astype(jnp.int32),
       n_iter=w.n_iter + 1,
-      bases=jnp.where(slot[:, None], lp.basis[None, :], w.bases),
-      blocks=jnp.where(slot, block, w.blocks),
+      bases=bases,
+      blocks=blocks,
       kinds=kinds,
   )
 
@@ -206,7 +265,9 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   flip = p2_end & lo
   row_scale = jnp.where((jnp.arange(lp.T.shape[0]) == lay.row_d2) & flip, -1.0, 1.0).astype(lp.T.dtype)
   do = pc.found & ~p1_end
-  lp2 = simplex.apply(lp, pc.r, pc.j, do, row_scale, after=beta_n, layout=lay)
+  after = () if lay.padded else beta_n
+  lp2 = _when(ctx, do | flip, lambda lp, r, j, do, row_scale, after: simplex.apply(
+      lp, r, j, do, row_scale, after=after, layout=lay), lambda lp, *_: lp, lp, pc.r, pc.j, do, row_scale, after)
   done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo)
   return s._replace(
       lp=lp2,
@@ -708,21 +769,26 @@ def _loop(body, carry, running, cap, args, ctx: _Ctx, name: str):
   """
   if not ctx.kernel:
     return _masked_while(jax.vmap(functools.partial(body, ctx=ctx)), carry, running, cap, args, ctx.compact)
-  live, step = _masked_step(jax.vmap(functools.partial(body, ctx=ctx)), running, cap)
+  # A kernel instance of one state steps only while that state is live: no mask.
+  live, step = _masked_step(jax.vmap(functools.partial(body, ctx=ctx)), running, cap, masked=ctx.kernel > 1)
   return _kernel_loop.masked_while(live, step, carry, args, block=ctx.kernel, num_warps=ctx.warps,
                                    name=f"capjax_{name}")
 
 
-def _masked_step(body, running, cap):
+def _masked_step(body, running, cap, masked: bool = True):
   """``(live, step)`` of a masked per-state loop, for ``_masked_while`` and its kernel alike.
 
   ``live(carry)``: the states that go on (``running`` and under ``cap``
   iterations); ``step(carry, *args)``: one iteration of ``body`` (vmapped)
-  that only those states take.
+  that only those states take (``masked=False``: ``body`` itself, for a
+  caller that steps only batches of live states).
   """
 
   def live(c):
     return running(c) & (c.n_iter < cap)
+
+  if not masked:
+    return live, body
 
   def step(c, *args):
     on = live(c)
@@ -776,9 +842,11 @@ def _run_static(s: _Static, feas_only, ctx: _Ctx, cap) -> _Static:
 def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
   """Dual-simplex pivots until the basis is optimal at ``w.alpha`` (no integration)."""
   bland = w.degen >= ctx.bland_after
-  dc = simplex.dual_choice(w.lp, ctx.layout, w.alpha, bland, ctx.tol)
+  dc = simplex.dual_choice(w.lp, ctx.layout, w.alpha, bland, ctx.tol, ctx.branch)
   out = jnp.where(dc.done, _STOP, jnp.where(dc.fail, _C2, _RUN)).astype(jnp.int32)
-  return w._replace(lp=simplex.apply(w.lp, dc.r, dc.j, dc.found, layout=ctx.layout), out=out,
+  lp = _when(ctx, dc.found, lambda lp, r, j, do: simplex.apply(lp, r, j, do, layout=ctx.layout), lambda lp, *_: lp,
+             w.lp, dc.r, dc.j, dc.found)
+  return w._replace(lp=lp, out=out,
                     n_pivots=w.n_pivots + dc.found,
                     degen=jnp.where(dc.degenerate, w.degen + 1, 0), n_iter=w.n_iter + 1)
 

@@ -35,6 +35,8 @@ rule with largest-pivot tie-breaking, switching to Bland's rule after
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import jax
@@ -420,7 +422,10 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol, price=None)
   """
   T = lp.T
   pad = layout.padded
-  d = jnp.where(phase1, _row(T, layout.row_d1, layout), _row(T, layout.row_d2, layout))
+  if pad:  # one one-hot read of the row priced, not two selected after
+    d = _row(T, jnp.where(phase1, layout.row_d1, layout.row_d2), layout)
+  else:
+    d = jnp.where(phase1, T[layout.row_d1], T[layout.row_d2])
   elig = layout.is_lam() & (d < -tol)
   any_in = _any(elig, layout)
   key = d if price is None else price(T, d)
@@ -447,12 +452,26 @@ def primal_choice(lp: LP, layout: Layout, phase1, theta, bland, tol, price=None)
   )
 
 
-def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
+def _dual_entering(T, r, s_r, bland, tol, layout: Layout):
+  """The dual ratio test for leaving row ``r`` (sign ``s_r``): ``(j, any_in, degenerate)``."""
+  row = _row(T, r, layout) * s_r
+  d = jnp.maximum(_row(T, layout.row_d2, layout), 0.0)
+  elig = layout.is_lam() & (row < -pivot_tol(row, layout.is_lam(), tol))
+  ratio = d / jnp.where(elig, -row, 1.0)
+  j, rmin = _min_ratio(ratio, elig, jnp.abs(row), jnp.arange(layout.n_cols), bland, tol, layout.padded)
+  return j, _any(elig, layout), rmin <= tol
+
+
+def dual_choice(lp: LP, layout: Layout, theta, bland, tol, branch=None) -> Choice:
   """Dual simplex step that makes the basis valid just beyond ``theta``.
 
   A row is violated if its basic value is negative at ``theta + eps``: negative
   now, or zero now and decreasing with ``theta``. A basic artificial is violated
   if it is nonzero at ``theta + eps``; it must move back to 0 from either side.
+
+  ``branch``: ``branch(pred, fn, default, *ops)``, how the ratio test (which
+  only a violated row needs) is skipped where no row is violated, as
+  :func:`capjax._kernel_loop.when` does in a loop kernel; ``None``: always run.
   """
   T = lp.T
   pad = layout.padded
@@ -478,19 +497,16 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol) -> Choice:
   score = jnp.where(now_neg | (art & (jnp.abs(x) > tol)), 1.0 + jnp.abs(x), jnp.abs(x1) / (1.0 + jnp.abs(x1)))
   r = _pick(violated, -score, lp.basis, bland, pad)
   any_out = _any(violated, layout)
-  row = _row(T, r, layout) * _at(s, r, layout)
-  d = jnp.maximum(_row(T, layout.row_d2, layout), 0.0)
-  elig = layout.is_lam() & (row < -pivot_tol(row, layout.is_lam(), tol))
-  ratio = d / jnp.where(elig, -row, 1.0)
-  j, rmin = _min_ratio(ratio, elig, jnp.abs(row), jnp.arange(layout.n_cols), bland, tol, pad)
-  any_in = _any(elig, layout)
+  entering = functools.partial(_dual_entering, tol=tol, layout=layout)
+  ops = (T, r, _at(s, r, layout), bland)
+  j, any_in, degenerate = entering(*ops) if branch is None else branch(any_out, entering, None, *ops)
   return Choice(
       found=any_out & any_in,
       r=r,
       j=j,
       done=~any_out,
       fail=any_out & ~any_in,
-      degenerate=rmin <= tol,
+      degenerate=degenerate,
   )
 
 

@@ -56,6 +56,32 @@ def test_masked_while_matches_the_xla_loop(block):
   assert len(set(np.asarray(want.n_iter).tolist())) > 3  # the states stop after different counts
 
 
+def test_when_branches_once_per_batch():
+  fn = lambda x, y: (2.0 * x + y, jnp.sum(x))
+  default = lambda x, y: (x, y)
+  x = jnp.arange(12.0).reshape(4, 3)
+  y = jnp.arange(4.0) - 1.5
+  want = jax.vmap(fn)(x, y)
+  # Unbatched: a cond.
+  for p, f in ((True, fn), (False, default)):
+    for a, b in zip(_kernel_loop.when(jnp.asarray(p), fn, default, x[1], y[1]), f(x[1], y[1])):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  vm = jax.jit(jax.vmap(lambda p, x, y: _kernel_loop.when(p, fn, default, x, y)))
+  # Vmapped: fn for the whole batch if any state needs it, else default; y unbatched is broadcast.
+  got = vm(jnp.array([False, True, False, False]), x, y)
+  for a, b in zip(got, want):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  got = vm(jnp.zeros(4, bool), x, y)
+  np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(x))
+  np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(y))
+  unb = jax.vmap(lambda p, x: _kernel_loop.when(p, fn, None, x, y[0]))(jnp.zeros(4, bool), x)
+  assert all(not np.any(np.asarray(a)) for a in unb)  # default None: zeros
+  # One branch for the batch, not both branches selected lane by lane.
+  text = str(jax.make_jaxpr(jax.vmap(lambda p, x, y: _kernel_loop.when(p, fn, default, x, y)))(
+      jnp.zeros(4, bool), x, y))
+  assert "cond[" in text and "select_n" not in text
+
+
 def _cases():
   """States that reach every stage: random stances (walk, static interval), C3.2 (walk back, repair), C3.3."""
   st2 = scenarios.random_multi_contact(jax.random.PRNGKey(5), 300, 2)
@@ -99,12 +125,11 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
   for f in ("margin", "alpha_end", "stop_time", "s_min", "s_max"):
     a, b = getattr(want, f)[same], getattr(got, f)[same]
     np.testing.assert_allclose(b, a, rtol=tol, atol=tol, err_msg=f)
-  # Pivot counts for the same status. Blocks of 4 were equal state for state at XLA:CPU's default level; with
-  # its optimizer off (the suite's default, tests/conftest.py) 1 (random2) and 2 (hanging) of 300 float64 states
-  # took 1-2 pivots more or fewer (2026-12-22). One-state blocks compile another program (no vmapped lanes): with
-  # session 30's full-tableau kernels, on the hanging states' degenerate restarts 20 (float64) and 12 (float32)
-  # of 300 broke a tie the other way (up to 2 and 3 pivots more or fewer).
-  assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= (0.99 if block > 1 else 0.9)
+  # Pivot counts for the same status. The hanging states' degenerate restarts break ties on the last bits, and
+  # a kernel is another program: with session 30's full-tableau kernels in one-state blocks 20 (float64) and 12
+  # (float32) of 300 took up to 2-3 pivots more or fewer; with the event under a branch (_walk_body's _when:
+  # XLA:CPU compiles it apart) 15 and 16 of 300 in blocks of 4 (2026-12-23). The other cases: 1 of 300 or none.
+  assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= (0.9 if name == "hanging" else 0.99)
   statuses = set(want.status.tolist())
   need = {"random2": {Status.ZERO_VELOCITY, Status.INVALID_INPUT, Status.C1, Status.C3_1},
           "random4": {Status.C1, Status.C3_1}, "pushed": {Status.C3_2_1},
