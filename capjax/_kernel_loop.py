@@ -16,6 +16,7 @@ its last state; booleans travel as int32. Elsewhere it runs in Pallas's
 interpret mode (the kernel evaluated by XLA: the same results, slowly; for
 tests). The loop stops when no lane of the block runs, tested in the loop's
 condition (carrying that test from the body crashed Triton's compiler, item 14).
+A body skips the parts no state of its block needs with :func:`when` (item 28).
 """
 
 from __future__ import annotations

@@ -110,9 +110,9 @@ class _Ctx(NamedTuple):
 def _when(ctx: _Ctx, pred, fn, default, *ops):
   """``fn(*ops)``, needed only where ``pred`` holds: a kernel's block skips it when no state needs it.
 
-  (:func:`capjax._kernel_loop.when`.) An XLA loop's batch always has a state
-  that needs it, and computing it costs less there than a branch: it runs
-  ``fn``.
+  (:func:`capjax._kernel_loop.when`.) An XLA loop steps a whole chunk, in
+  which some state nearly always needs each part: there it runs ``fn``, the
+  program it ran before the kernels' branches (docs/benchmarks.md, item 28).
   """
   return _kernel_loop.when(pred, fn, default, *ops) if ctx.kernel else fn(*ops)
 
@@ -170,7 +170,8 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
 
   Each part (primal pricing, dual pricing, the event, the pivot, the records)
   is computed only where the state needs it (:func:`_when`); that changes
-  what a kernel computes, not the result.
+  what a kernel computes, not its results (bitwise the XLA loops' on the GPUs
+  measured, docs/benchmarks.md item 28).
   """
   lay, tol = ctx.layout, ctx.tol
   lp = w.lp

@@ -36,7 +36,6 @@ rule with largest-pivot tie-breaking, switching to Bland's rule after
 from __future__ import annotations
 
 import functools
-
 from typing import NamedTuple
 
 import jax

@@ -257,17 +257,16 @@ class Config:
       which every ``k`` states iterate on chip until those ``k`` are done
       (no tail to compact; ``compact`` is then unused). The same steps and
       results as the XLA loops, up to rounding (the kernel's reads are
-      one-hot sums; on an H100, 1e6 states: bitwise equal in float32, the
-      same statuses and margins within 5e-15 relative in float64; on an
-      H200, bitwise equal in both, ``docs/benchmarks.md`` item 27). Made for GPUs
-      (Triton); elsewhere it runs in Pallas's interpret mode, which is slow
-      (for tests). Not with a flywheel (its 7 rows, a 9-row tableau, have
-      no power-of-two shape): such states use XLA loops. ``None`` (default): 1
-      on a GPU (on one H200 at batch 1e6, two feet: 3.1x the XLA loops'
-      states/s in float32 and 1.75x in float64), else 0;
-      ``docs/benchmarks.md`` items 23-24, 27. Like the chunk, it follows JAX's
-      default backend when the engine is traced: a call placed on the CPU
-      while a GPU is the default backend needs ``kernel_block=0``.
+      one-hot sums; 1e6 states on an H100 and on an H200: bitwise equal in
+      both dtypes, ``docs/benchmarks.md`` item 28). Made for GPUs (Triton);
+      elsewhere it runs in Pallas's interpret mode, which is slow (for
+      tests). Not with a flywheel (its 7 rows, a 9-row tableau, have no
+      power-of-two shape): such states use XLA loops. ``None`` (default): 1
+      on a GPU (at batch 1e6, two feet: 5.6x the XLA loops' states/s in
+      float32 and 4.0x in float64 on one H100, 4.5x and 3.3x on one H200),
+      else 0; ``docs/benchmarks.md`` items 23-24, 27-28. Like the chunk, it
+      follows JAX's default backend when the engine is traced: a call placed
+      on the CPU while a GPU is the default backend needs ``kernel_block=0``.
     kernel_warps: Triton warps per kernel instance (1 was the fastest of 1-4).
 
   The defaults are the ones tests and benchmarks use.
