@@ -117,6 +117,17 @@ def _when(ctx: _Ctx, pred, fn, default, *ops):
   return _kernel_loop.when(pred, fn, default, *ops) if ctx.kernel else fn(*ops)
 
 
+def _apply(ctx: _Ctx, pred, lp, r, j, do, row_scale=None, after=()):
+  """``simplex.apply`` (a pivot where ``do``, rows rescaled by ``row_scale``), run only where ``pred`` needs it.
+
+  ``after`` (what a full tableau's pivot waits for, ``simplex.pivot``) is
+  dropped for the kernels' narrow LPs, whose pivot reads none.
+  """
+  after = () if ctx.layout.padded else after
+  fn = lambda lp, r, j, do, row_scale, after: simplex.apply(lp, r, j, do, row_scale, after=after, layout=ctx.layout)
+  return _when(ctx, pred, fn, lambda lp, *_: lp, lp, r, j, do, row_scale, after)
+
+
 class _Event(NamedTuple):
   """The integration of a walk's current piece (one state): what ``_walk_body`` does at an event."""
 
@@ -229,9 +240,7 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   bases, blocks, kinds = _when(ctx, step, record, lambda *a: a[:3], w.bases, w.blocks, w.kinds, lp.basis,
                                w.n_pieces, move, step, ev.c1_now, ev.block, ev.kind)
   # The pivot (a no-op where not do); a full tableau's waits for the event's reads (simplex.pivot's after).
-  after = () if lay.padded else (ev.beta_n, ev.gamma_n, ev.end)
-  lp = _when(ctx, do, lambda lp, r, j, do, after: simplex.apply(lp, r, j, do, after=after, layout=lay),
-             lambda lp, *_: lp, lp, r, j, do, after)
+  lp = _apply(ctx, do, lp, r, j, do, after=(ev.beta_n, ev.gamma_n, ev.end))
   return w._replace(
       lp=lp,
       mode=i32(jnp.where(do, mode, jnp.where(step, DUAL, w.mode))),
@@ -266,9 +275,7 @@ def _static_body(s: _Static, feas_only, ctx: _Ctx) -> _Static:
   flip = p2_end & lo
   row_scale = jnp.where((jnp.arange(lp.T.shape[0]) == lay.row_d2) & flip, -1.0, 1.0).astype(lp.T.dtype)
   do = pc.found & ~p1_end
-  after = () if lay.padded else beta_n
-  lp2 = _when(ctx, do | flip, lambda lp, r, j, do, row_scale, after: simplex.apply(
-      lp, r, j, do, row_scale, after=after, layout=lay), lambda lp, *_: lp, lp, pc.r, pc.j, do, row_scale, after)
+  lp2 = _apply(ctx, do | flip, lp, pc.r, pc.j, do, row_scale, after=beta_n)
   done = (p1_end & (~feasible | feas_only)) | (p2_end & ~lo)
   return s._replace(
       lp=lp2,
@@ -845,9 +852,7 @@ def _repair_body(w: _Walk, ctx: _Ctx) -> _Walk:
   bland = w.degen >= ctx.bland_after
   dc = simplex.dual_choice(w.lp, ctx.layout, w.alpha, bland, ctx.tol, ctx.branch)
   out = jnp.where(dc.done, _STOP, jnp.where(dc.fail, _C2, _RUN)).astype(jnp.int32)
-  lp = _when(ctx, dc.found, lambda lp, r, j, do: simplex.apply(lp, r, j, do, layout=ctx.layout), lambda lp, *_: lp,
-             w.lp, dc.r, dc.j, dc.found)
-  return w._replace(lp=lp, out=out,
+  return w._replace(lp=_apply(ctx, dc.found, w.lp, dc.r, dc.j, dc.found), out=out,
                     n_pivots=w.n_pivots + dc.found,
                     degen=jnp.where(dc.degenerate, w.degen + 1, 0), n_iter=w.n_iter + 1)
 
