@@ -87,6 +87,22 @@ def when(pred, fn, default, *ops):
   return branch(pred, ops)
 
 
+def masked(live, step):
+  """``step`` taken only by the states where ``live(carry)`` holds; the others keep their carry.
+
+  For a batch (or a kernel's block of several states) whose loop goes on while
+  any state is live: ``step(carry, *args)`` is vmapped over the batch, and so
+  is the result.
+  """
+
+  def stepped(c, *args):
+    on = live(c)
+    keep = jax.vmap(lambda o, a, b: jnp.where(o, a, b))
+    return jax.tree_util.tree_map(lambda a, b: keep(on, a, b), step(c, *args), c)
+
+  return stepped
+
+
 def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, interpret=None,
                  name: str = "masked_while"):
   """``while any(live(carry)): carry = step(carry, *args)``, as one Pallas kernel over blocks of states.

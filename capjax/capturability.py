@@ -795,15 +795,7 @@ def _masked_step(body, running, cap, masked: bool = True):
   def live(c):
     return running(c) & (c.n_iter < cap)
 
-  if not masked:
-    return live, body
-
-  def step(c, *args):
-    on = live(c)
-    keep = jax.vmap(lambda o, a, b: jnp.where(o, a, b))
-    return jax.tree_util.tree_map(lambda a, b: keep(on, a, b), body(c, *args), c)
-
-  return live, step
+  return live, (_kernel_loop.masked(live, body) if masked else body)
 
 
 def _masked_while(body, carry, running, cap, args=(), compact=()):

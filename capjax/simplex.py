@@ -127,15 +127,24 @@ class LP(NamedTuple):
   rhs1: jax.Array | None = None
 
 
-def narrow(lp: LP, layout: Layout) -> LP:
+def narrow(lp: LP, layout: Layout, width: int = 0) -> LP:
   """A full tableau's LP (any batch shape) as a narrow one: ``T``'s lam columns, the basic values apart.
 
-  Not padded (``T`` has ``n_lam`` columns, ``basis`` ``m`` entries). The engine's
-  kernels start from ``init(..., width=...)``, which builds the padded narrow LP
-  directly; this is its definition (tests compare the two).
+  ``width=0``: not padded (``T`` has ``n_lam`` columns, ``basis`` ``m`` entries).
+  Else the form of ``init(..., width=width)``: ``T`` padded with zero columns
+  to ``width`` and one dead (0) basis entry per cost row. The engine's kernels
+  start from ``init(..., width=...)``, which builds that LP directly; this is
+  its definition (tests compare the two), and the start of
+  :func:`capjax.simplex_kernel.solve`.
   """
   T = lp.T
-  return lp._replace(T=T[..., :layout.n_lam], rhs0=T[..., layout.col_rhs0], rhs1=T[..., layout.col_rhs1])
+  out = lp._replace(T=T[..., :layout.n_lam], rhs0=T[..., layout.col_rhs0], rhs1=T[..., layout.col_rhs1])
+  if not width:
+    return out
+  if width < layout.n_lam:
+    raise ValueError(f"width {width} is narrower than the {layout.n_lam} lam columns")
+  pad = lambda x, n: jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, n)])
+  return out._replace(T=pad(out.T, width - layout.n_lam), basis=pad(out.basis, 2))
 
 
 def _index_of(x, best):
@@ -575,31 +584,69 @@ class Solution(NamedTuple):
   n_pivots: jax.Array
 
 
+_RUNNING = -1  # solve()'s status while it pivots
+
+
+class SolveState(NamedTuple):
+  """The carry of :func:`solve`'s loop (one LP; batched by vmap, as in :func:`capjax.simplex_kernel.solve`).
+
+  Attributes:
+    lp: the simplex state, full or narrow (``Layout.width``).
+    status: int32, ``-1`` while running, then ``OPTIMAL``, ``INFEASIBLE`` or ``UNBOUNDED``.
+    n_pivots: int32 pivots so far.
+    degen: int32 consecutive degenerate pivots (Bland's rule after ``bland_after``).
+  """
+
+  lp: LP
+  status: jax.Array
+  n_pivots: jax.Array
+  degen: jax.Array
+
+
+def solve_start(lp: LP) -> SolveState:
+  """:func:`solve`'s first carry for ``lp`` (any batch shape)."""
+  i0 = jnp.zeros(jnp.shape(lp.t_row), jnp.int32)
+  return SolveState(lp=lp, status=i0 + _RUNNING, n_pivots=i0, degen=i0)
+
+
+def solve_live(c: SolveState, max_steps: int) -> jax.Array:
+  """Whether :func:`solve_step` goes on: still running and under ``max_steps`` pivots."""
+  return (c.status == _RUNNING) & (c.n_pivots < max_steps)
+
+
+def solve_step(c: SolveState, layout: Layout, tol, bland_after: int) -> SolveState:
+  """One pricing and pivot of :func:`solve` (one LP): a status once no pivot is left to take.
+
+  Phase 1 ends as soon as the artificials are out, so one primal pricing
+  serves both phases, as in the engine's walk.
+  """
+  lp = c.lp
+  bland = c.degen >= bland_after
+  p1 = phase1_infeasibility(lp, layout, 0.0) > 10 * tol
+  pc = primal_choice(lp, layout, p1, 0.0, bland, tol)
+  status = jnp.where(p1 & (pc.done | pc.fail), INFEASIBLE,
+                     jnp.where(pc.fail, UNBOUNDED, jnp.where(pc.done, OPTIMAL, _RUNNING)))
+  return SolveState(lp=apply(lp, pc.r, pc.j, pc.found, layout=layout), status=status.astype(jnp.int32),
+                    n_pivots=c.n_pivots + pc.found.astype(jnp.int32),
+                    degen=jnp.where(pc.found, jnp.where(pc.degenerate, c.degen + 1, 0), c.degen))
+
+
+def solve_result(c: SolveState) -> Solution:
+  """The :class:`Solution` of a final carry: ``MAX_STEPS`` where the loop was still running."""
+  status = jnp.where(c.status == _RUNNING, MAX_STEPS, c.status).astype(jnp.int32)
+  return Solution(lp=c.lp, status=status, n_pivots=c.n_pivots)
+
+
 def solve(lp: LP, layout: Layout, tol, max_steps: int, bland_after: int) -> Solution:
   """Two-phase primal simplex on one LP at ``theta = 0``, capped at ``max_steps`` pivots.
 
   The non-parametric use of the tableau (the baselines' LPs): ``lp`` comes from
-  :func:`init` with ``b1 = 0``. A loop of one pricing per step, as in the
-  engine's walk: phase 1 ends as soon as the artificials are out, so one
-  primal pricing serves both phases. Vmap it for a batch.
+  :func:`init` with ``b1 = 0``. A loop of :func:`solve_step`. Vmap it for a
+  batch (or :func:`capjax.simplex_kernel.solve`, the same loop as one kernel).
   """
-  running = -1
-
-  def body(c):
-    lp, _, n, degen = c
-    bland = degen >= bland_after
-    p1 = phase1_infeasibility(lp, layout, 0.0) > 10 * tol
-    pc = primal_choice(lp, layout, p1, 0.0, bland, tol)
-    status = jnp.where(p1 & (pc.done | pc.fail), INFEASIBLE,
-                       jnp.where(pc.fail, UNBOUNDED, jnp.where(pc.done, OPTIMAL, running)))
-    lp = apply(lp, pc.r, pc.j, pc.found)
-    degen = jnp.where(pc.found, jnp.where(pc.degenerate, degen + 1, 0), degen)
-    return lp, status.astype(jnp.int32), n + pc.found.astype(jnp.int32), degen
-
-  i0 = jnp.zeros((), jnp.int32)
-  lp, status, n, _ = jax.lax.while_loop(lambda c: (c[1] == running) & (c[2] < max_steps), body, (lp, i0 + running, i0, i0))
-  status = jnp.where(status == running, MAX_STEPS, status).astype(jnp.int32)
-  return Solution(lp=lp, status=status, n_pivots=n)
+  c = jax.lax.while_loop(lambda c: solve_live(c, max_steps),
+                         lambda c: solve_step(c, layout, tol, bland_after), solve_start(lp))
+  return solve_result(c)
 
 
 def primal_values(lp: LP, layout: Layout, theta=0.0) -> jax.Array:

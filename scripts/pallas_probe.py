@@ -1,11 +1,12 @@
 #!/usr/bin/env python
-"""Which construct of ``capjax.simplex_kernel`` the GPU's Triton compiler takes, one small kernel at a time.
+"""Which construct of a simplex kernel the GPU's Triton compiler takes, one small kernel at a time.
 
-Session 28 saw XLA's compilation of ``simplex_kernel.solve`` end in a segmentation fault on an H200 (jax 0.11.2).
-This script compiles and runs a ladder of kernels, each adding one construct of the real one (a 3-D block, a
-one-hot column or row read, the first-argmin, a ``while_loop`` carrying a block, the whole solve), each in its
-own process so that a crash ends only its own rung, and prints one line per rung: ``ok``, ``error`` (an
-exception, with its first line) or ``crash`` (the process's exit status).
+Session 28 saw XLA's compilation of ``simplex_kernel.solve`` (then a kernel of its own) end in a segmentation
+fault on an H200 (jax 0.11.2). This script compiles and runs a ladder of kernels, each adding one construct (a
+3-D block, a one-hot column or row read, the first-argmin, a ``while_loop`` carrying a block, the whole solve:
+now ``simplex.solve_step`` in ``_kernel_loop.masked_while``), each in its own process so that a crash ends only
+its own rung, and prints one line per rung: ``ok``, ``error`` (an exception, with its first line) or ``crash``
+(the process's exit status).
 
   python scripts/pallas_probe.py                 # every rung, float32 and float64
   python scripts/pallas_probe.py --rung column   # one rung, in this process
@@ -19,19 +20,49 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+_WHILE = None  # jax.lax.while_loop while a solve rung replaces it
 RUNGS = ["copy3d", "column", "row", "argmin", "while", "while_pivot", "solve_io", "solve_body", "solve_body2",
          "solve_fixed", "solve"]
 # The solve's rungs replace ``jax.lax.while_loop`` while the kernel is traced: ``solve_io`` runs no iteration (the
 # kernel's loads and stores alone), ``solve_body`` one call of the body without a loop, ``solve_body2`` two,
 # ``solve_fixed`` the loop with its data-dependent stop removed (three trips); ``solve`` is the kernel itself.
 _LOOPS = {
+    "solve_fixed": lambda cond, body, init: _WHILE(lambda c: c[0] < 3, lambda c: (c[0] + 1, body(c[1])),
+                                                   (0, init))[1],
     "solve_io": lambda cond, body, init: init,
     "solve_body": lambda cond, body, init: body(init),
     "solve_body2": lambda cond, body, init: body(body(init)),
 }
 
 
-def _rung(name: str, dtype_name: str, block: int, stop: str = "cond"):
+def _column(T, j):
+  """``T[s, :, j[s]]`` for every lane ``s`` of a block ``(S, R, C)``: ``(S, R)``; ``j`` a static int or ``(S, 1)``."""
+  import jax
+  import jax.numpy as jnp
+  ci = jax.lax.broadcasted_iota(jnp.int32, T.shape, 2)
+  j = j if isinstance(j, int) else j[:, :, None]
+  return jnp.sum(jnp.where(ci == j, T, 0.0), axis=2)
+
+
+def _row(T, r):
+  """``T[s, r[s], :]`` for every lane ``s``: ``(S, C)``; ``r`` a static int or ``(S, 1)``."""
+  import jax
+  import jax.numpy as jnp
+  ri = jax.lax.broadcasted_iota(jnp.int32, T.shape, 1)
+  r = r if isinstance(r, int) else r[:, :, None]
+  return jnp.sum(jnp.where(ri == r, T, 0.0), axis=1)
+
+
+def _first_argmin(v):
+  """The first index of each lane's minimum of ``v`` (``(S, N)``), as ``(S, 1)``: two plain reductions."""
+  import jax
+  import jax.numpy as jnp
+  best = jnp.min(v, axis=1, keepdims=True)
+  idx = jax.lax.broadcasted_iota(jnp.int32, v.shape, 1)
+  return jnp.min(jnp.where(v == best, idx, v.shape[1]), axis=1, keepdims=True)
+
+
+def _rung(name: str, dtype_name: str, block: int):
   """Compile and run rung ``name``; raises on a wrong result."""
   sys.path.insert(0, str(REPO))
   import jax
@@ -40,7 +71,7 @@ def _rung(name: str, dtype_name: str, block: int, stop: str = "cond"):
   from jax.experimental import pallas as pl
   from jax.experimental.pallas import triton as pl_triton
 
-  from capjax import simplex_kernel as sk
+  from capjax import simplex_kernel
 
   dt = jnp.dtype(dtype_name)
   S, R, C, B = block, 8, 64, 4 * block
@@ -61,7 +92,7 @@ def _rung(name: str, dtype_name: str, block: int, stop: str = "cond"):
     np.testing.assert_allclose(out, T + 1)
     return
   if name in ("column", "row"):
-    fn = (lambda t: sk._column(t, 3)) if name == "column" else (lambda t: sk._row(t, 3))
+    fn = (lambda t: _column(t, 3)) if name == "column" else (lambda t: _row(t, 3))
     ref = T[:, :, 3] if name == "column" else T[:, 3, :]
     shape = ref.shape[1:]
     spec = pl.BlockSpec((S,) + shape, lambda i: (i, 0))
@@ -73,7 +104,7 @@ def _rung(name: str, dtype_name: str, block: int, stop: str = "cond"):
     return
   if name == "argmin":
     def k(t, o):
-      o[...] = sk._first_argmin(sk._row(t[...], 2))
+      o[...] = _first_argmin(_row(t[...], 2))
     out = call(k, jax.ShapeDtypeStruct((B, 1), jnp.int32), T, specs=([spec3], spec1))
     np.testing.assert_array_equal(out[:, 0], np.argmin(np.asarray(T[:, 2, :]), axis=1))
     return
@@ -82,12 +113,12 @@ def _rung(name: str, dtype_name: str, block: int, stop: str = "cond"):
       def body(c):
         step, x, n = c
         if name == "while_pivot":
-          r = sk._first_argmin(sk._column(x, 0))
-          j = sk._first_argmin(sk._row(x, 0))
-          col = sk._column(x, j)
+          r = _first_argmin(_column(x, 0))
+          j = _first_argmin(_row(x, 0))
+          col = _column(x, j)
           ri = jax.lax.broadcasted_iota(jnp.int32, (S, R), 1)
           er = (ri == r).astype(dt)
-          x = x - (col - er)[:, :, None] * (sk._row(x, r) * 0.5)[:, None, :]
+          x = x - (col - er)[:, :, None] * (_row(x, r) * 0.5)[:, None, :]
         else:
           x = x * 0.5
         return step + 1, x, n + 1
@@ -111,14 +142,12 @@ def _rung(name: str, dtype_name: str, block: int, stop: str = "cond"):
     lp = jax.jit(jax.vmap(lambda W, a, b0: simplex.init(W, a, b0, jnp.zeros_like(b0), 0.0, 1.0, tol)))(
         *(jnp.asarray(x, dt) for x in (W, a, b0)))
     ref = jax.jit(jax.vmap(lambda lp: simplex.solve(lp, layout, tol, cfg.max_iterations, cfg.bland_after)))(lp)
-    loop = jax.lax.while_loop
-    if name == "solve_fixed":
-      jax.lax.while_loop = lambda cond, body, init: loop(lambda c: c[0] < 3, body, init)
-    else:
-      jax.lax.while_loop = _LOOPS.get(name, loop)
+    global _WHILE
+    _WHILE = loop = jax.lax.while_loop
+    jax.lax.while_loop = _LOOPS.get(name, loop)
     try:
-      ker = jax.block_until_ready(jax.jit(lambda lp: sk.solve(lp, layout, tol, cfg.max_iterations, cfg.bland_after,
-                                                              block=block, stop=stop))(lp))
+      ker = jax.block_until_ready(jax.jit(lambda lp: simplex_kernel.solve(
+          lp, layout, tol, cfg.max_iterations, cfg.bland_after, block=block))(lp))
     finally:
       jax.lax.while_loop = loop
     if name == "solve":
@@ -133,12 +162,11 @@ def main():
   p.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
   p.add_argument("--block", type=int, default=8)
   p.add_argument("--x64", choices=["on", "off"], default="on")
-  p.add_argument("--stop", default="cond", help="simplex_kernel.solve's stop, for the solve rungs")
   args = p.parse_args()
   if args.rung:
     import jax
     jax.config.update("jax_enable_x64", args.x64 == "on")
-    _rung(args.rung, args.dtypes[0], args.block, args.stop)
+    _rung(args.rung, args.dtypes[0], args.block)
     return
   for x64 in ("off", "on"):
     for dtype_name in args.dtypes:
@@ -146,7 +174,7 @@ def main():
         continue
       for rung in RUNGS:
         cmd = [sys.executable, __file__, "--rung", rung, "--dtypes", dtype_name, "--block", str(args.block),
-               "--x64", x64, "--stop", args.stop]
+               "--x64", x64]
         p_ = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if p_.returncode == 0:
           what = "ok"

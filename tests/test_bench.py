@@ -138,19 +138,26 @@ def test_unsolved_check_counts_runs_of_consecutive_capped_steps():
 
 def test_bench_lp_kernel_reports_where_the_kernel_differs():
   # scripts/bench_lp_kernel.py: its agreement line must say DIFFER for any difference in statuses, pivot counts
-  # or bases, and give the tableaux' largest relative difference, or its "=" means nothing.
+  # or bases, and give the tableaux' largest relative difference, or its "=" means nothing; a narrow kernel
+  # result (simplex_kernel.solve's) is held to the narrow form of the loop's.
   import jax.numpy as jnp
   from conftest import load_script
   from capjax import simplex
   blk = load_script("bench_lp_kernel")
+  layout = simplex.Layout(n_lam=32)
   T = jnp.ones((3, 8, 41))
   sol = simplex.Solution(lp=simplex.LP(T=T, basis=jnp.zeros((3, 6), jnp.int32), t_row=jnp.zeros(3, jnp.int32),
                                        has_t=jnp.ones(3, bool)),
                          status=jnp.zeros(3, jnp.int32), n_pivots=jnp.ones(3, jnp.int32))
-  assert blk.compare(sol, sol) == "status =, pivots =, basis =, max |dT|/(1+|T|) 0.0e+00"
+  assert blk.compare(sol, sol, layout) == "status =, pivots =, basis =, max |dT|/(1+|T|) 0.0e+00"
   other = sol._replace(status=sol.status.at[1].set(2), n_pivots=sol.n_pivots + 1,
                        lp=sol.lp._replace(T=T.at[0, 0, 0].set(5.0), basis=sol.lp.basis.at[2, 0].set(3)))
-  assert blk.compare(sol, other) == "status DIFFER, pivots DIFFER, basis DIFFER, max |dT|/(1+|T|) 2.0e+00"
+  assert blk.compare(sol, other, layout) == "status DIFFER, pivots DIFFER, basis DIFFER, max |dT|/(1+|T|) 2.0e+00"
+  narrow = sol._replace(lp=simplex.narrow(sol.lp, layout, 32))
+  assert blk.compare(sol, narrow, layout) == "status =, pivots =, basis =, max |dT|/(1+|T|) 0.0e+00"
+  off = narrow._replace(lp=narrow.lp._replace(rhs1=narrow.lp.rhs1.at[1, 2].set(3.0),
+                                              basis=narrow.lp.basis.at[0, 1].set(7)))
+  assert blk.compare(sol, off, layout) == "status =, pivots =, basis DIFFER, max |dT|/(1+|T|) 1.0e+00"
 
 
 def test_pricing_rule_swaps_in_steepest_edge_and_finds_the_same_optima(lps):

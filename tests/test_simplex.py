@@ -119,6 +119,7 @@ def test_narrow_init_is_the_narrowed_full_init(dtype):
   full = fn(W, a, b0, b1, theta0, sigma, 1e-9)
   assert full.T.shape == (B, 8, lay.n_cols) and full.rhs0 is None
   want = simplex.narrow(full, lay)
+  assert want.T.shape == (B, 8, n) and want.basis.shape == (B, 6)
   for width in (32, 64):
     got = jax.jit(jax.vmap(functools.partial(simplex.init, width=width), in_axes=(0, 0, 0, 0, 0, 0, None)))(
         W, a, b0, b1, theta0, sigma, 1e-9)
@@ -129,9 +130,14 @@ def test_narrow_init_is_the_narrowed_full_init(dtype):
       np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)))
     np.testing.assert_array_equal(np.asarray(got.basis[:, :6]), np.asarray(want.basis))
     assert not np.any(np.asarray(got.basis[:, 6:]))
+    # narrow's padded form is init's (simplex_kernel.solve starts from it).
+    padded = simplex.narrow(full, lay, width)
+    jax.tree_util.tree_map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), padded, got)
   assert 0 < int(np.sum(np.asarray(full.has_t))) < B
   with pytest.raises(ValueError, match="narrower"):
     simplex.init(W[0], a[0], b0[0], b1[0], 0.0, 1.0, 1e-9, width=16)
+  with pytest.raises(ValueError, match="narrower"):
+    simplex.narrow(full, lay, 16)
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int32, np.bool_])

@@ -65,27 +65,36 @@ def _both(W, a, b0, sigma=1.0, block=16, max_steps=None):
   return ref, ker, layout
 
 
-def _assert_same(ref, ker, layout, same_walks=True):
+def _assert_same(ref, ker, layout):
   """The kernel's results are the loop's, up to rounding.
 
-  Both evaluate the same operations on the same elements, but XLA may compile them with different rounding
-  (fused multiply-adds, vector widths): in interpret mode on the 2-core EPYC they agreed bitwise on 6-row
-  tableaux in blocks of 8 and 16 LPs, and an ulp apart from the first pivot on in blocks of 32 and on the 7-row
-  tableau; at a degenerate vertex an ulp can break a tie the other way (another walk to another optimal
-  basis). So: statuses equal on nearly every LP and optimal values to rounding on every LP both solve; with
-  ``same_walks``, also pivot counts on nearly every LP and bases where those are equal.
+  Both evaluate the same steps on the same values, but the kernel's LP is narrow and XLA may compile them with
+  different rounding (fused multiply-adds, vector widths): at a degenerate vertex an ulp can break a tie the other
+  way (another walk to another optimal basis). So: statuses and pivot counts equal on nearly every LP, bases on
+  nearly every LP of equal pivot counts, and optimal values, and the LPs where the walks agree, to rounding. The
+  kernel's LP is the narrow form of the loop's (``simplex.narrow``), its padding zero.
   """
+  m, n = layout.n_rows, layout.n_lam
   rs, ks = np.asarray(ref.status), np.asarray(ker.status)
   rn, kn = np.asarray(ref.n_pivots), np.asarray(ker.n_pivots)
-  assert ker.lp.T.shape == ref.lp.T.shape and ks.shape == rs.shape and ker.lp.basis.shape == ref.lp.basis.shape
+  B = rs.shape[0]
+  w = ker.lp.T.shape[-1]
+  assert ker.lp.T.shape == (B, m + 2, w) and w >= n and w & (w - 1) == 0 and ks.shape == rs.shape
+  assert ker.lp.basis.shape == (B, m + 2) and ker.lp.rhs0.shape == (B, m + 2)
+  assert not np.any(np.asarray(ker.lp.T[..., n:])) and not np.any(np.asarray(ker.lp.basis[:, m:]))
   assert np.mean(ks == rs) >= 0.995, np.mean(ks == rs)
-  assert not same_walks or np.mean(kn == rn) >= 0.98, np.mean(kn == rn)
+  assert np.mean(kn == rn) >= 0.98, np.mean(kn == rn)
   opt = (rs == simplex.OPTIMAL) & (ks == simplex.OPTIMAL)
-  value = lambda s: np.asarray(jax.vmap(lambda lp: simplex.t_value(lp, layout)[0])(s.lp))
+  value = lambda s, lay: np.asarray(jax.vmap(lambda lp: simplex.t_value(lp, lay)[0])(s.lp))
   eps = 1e3 * np.finfo(np.asarray(ref.lp.T).dtype).eps
-  np.testing.assert_allclose(value(ker)[opt], value(ref)[opt], rtol=eps, atol=eps)
-  same_bases = np.all(np.asarray(ker.lp.basis) == np.asarray(ref.lp.basis), axis=1)
-  assert not same_walks or np.mean(same_bases[kn == rn]) >= 0.99
+  np.testing.assert_allclose(value(ker, layout._replace(width=w))[opt], value(ref, layout)[opt], rtol=eps, atol=eps)
+  same_bases = np.all(np.asarray(ker.lp.basis[:, :m]) == np.asarray(ref.lp.basis), axis=1)
+  assert np.mean(same_bases[kn == rn]) >= 0.99
+  both = same_bases & (kn == rn)
+  want = simplex.narrow(ref.lp, layout, w)
+  for name in ("T", "rhs0", "rhs1"):
+    np.testing.assert_allclose(np.asarray(getattr(ker.lp, name))[both], np.asarray(getattr(want, name))[both],
+                               rtol=eps, atol=eps)
 
 
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
@@ -114,14 +123,14 @@ def test_kernel_step_cap_and_odd_batch(stances):
 
 
 def test_kernel_flywheel_rows(stances):
-  # The flywheel's 7-row tableau of 4 contacts (9 x 83, padded to 16 x 128). Its box vertices come in mirror
-  # pairs whose reduced costs tie exactly, and the two programs' roundings break such ties either way (the loop's
-  # first pivot already differs from NumPy's by an ulp on this shape, the kernel's does not): about half the
-  # walks differ, so only statuses and optimal values are compared.
+  # The flywheel's 7-row tableau of 4 contacts (9 x 83; the kernel's narrow one 9 x 73, padded to 16 x 128). Its
+  # box vertices come in mirror pairs whose reduced costs tie exactly, so a rounding apart breaks such ties the
+  # other way: session 22's kernel, which pivoted the full tableau in an order of its own, took other walks on
+  # about half of these LPs; simplex.solve_step's narrow pivot takes the loop's (interpret mode, the 2-core EPYC).
   W, a, b0 = _stance_lps(stances, jnp.float64, flywheel=0.05, n=203)
   assert W.shape[1:] == (7, 73)
-  ref, ker, layout = _both(W, a, b0, block=32)
-  _assert_same(ref, ker, layout, same_walks=False)
+  ref, ker, layout = _both(W, a, b0, block=4)
+  _assert_same(ref, ker, layout)
   assert np.sum(np.asarray(ref.status) == simplex.OPTIMAL) > 100
 
 
@@ -133,24 +142,23 @@ def test_kernel_rejects_bad_arguments():
     simplex_kernel.solve(lp, layout, 1e-9, 10, 4, block=12)
   with pytest.raises(ValueError, match="lp.T must be"):
     simplex_kernel.solve(lp, simplex.Layout(n_lam=16), 1e-9, 10, 4)
-  with pytest.raises(ValueError, match="stop must be one of"):
-    simplex_kernel.solve(lp, layout, 1e-9, 10, 4, stop="never")
 
 
-def test_kernel_stops_agree(stances):
-  """Every ``stop`` gives the same results to the bit: finished lanes are frozen, so extra trips change nothing.
+def test_kernel_blocks_agree(stances):
+  """One LP per instance (no mask) and blocks of several (finished lanes frozen) give the same results.
 
-  With a cap that leaves some lanes running (``MAX_STEPS``) and the default block (2 in float64, with an odd
-  batch's padding lanes)."""
+  With a cap that leaves some lanes running (``MAX_STEPS``) and an odd batch (padding lanes in the blocks)."""
   W, a, b0 = _stance_lps(stances, jnp.float64, n=201)
   cfg = Config()
   layout = simplex.Layout(n_lam=W.shape[-1])
   lp = jax.vmap(lambda W, a, b0: simplex.init(W, a, b0, jnp.zeros_like(b0), 0.0, 1.0, 1e-9))(W, a, b0)
   for cap in (cfg.max_iterations, 8):
-    out = [jax.jit(lambda lp, s=s: simplex_kernel.solve(lp, layout, 1e-9, cap, cfg.bland_after, stop=s))(lp)
-           for s in simplex_kernel.STOPS]
-    for other in out[1:]:
-      jax.tree_util.tree_map(np.testing.assert_array_equal, out[0], other)
+    out = [jax.jit(lambda lp, b=b: simplex_kernel.solve(lp, layout, 1e-9, cap, cfg.bland_after, block=b))(lp)
+           for b in (1, 4)]
+    one, four = out
+    for x, y in ((one.status, four.status), (one.n_pivots, four.n_pivots), (one.lp.basis, four.lp.basis),
+                 (one.lp.T, four.lp.T), (one.lp.rhs0, four.lp.rhs0)):
+      np.testing.assert_array_equal(x, y)
     status = np.asarray(out[0].status)
     if cap == 8:
       assert 10 < np.sum(status == simplex.MAX_STEPS) < 201
@@ -158,15 +166,14 @@ def test_kernel_stops_agree(stances):
       assert np.sum(status == simplex.OPTIMAL) > 150
 
 
-@pytest.mark.parametrize("stop", simplex_kernel.STOPS)
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-def test_kernel_lowers_to_triton(dtype, stop):
+def test_kernel_lowers_to_triton(dtype):
   """The kernel lowers for a GPU (Triton) on a machine without one: no op outside what Pallas's Triton backend takes."""
   pytest.importorskip("jax.experimental.pallas.triton")
   layout = simplex.Layout(n_lam=32)
   b = 1000
   lp = simplex.LP(T=jax.ShapeDtypeStruct((b, 8, layout.n_cols), dtype), basis=jax.ShapeDtypeStruct((b, 6), jnp.int32),
                   t_row=jax.ShapeDtypeStruct((b,), jnp.int32), has_t=jax.ShapeDtypeStruct((b,), jnp.bool_))
-  f = jax.jit(lambda lp: simplex_kernel.solve(lp, layout, 1e-6, 120, 4, stop=stop, interpret=False))
+  f = jax.jit(lambda lp: simplex_kernel.solve(lp, layout, 1e-6, 120, 4, interpret=False))
   text = f.trace(lp).lower(lowering_platforms=("cuda",)).as_text()
   assert "__gpu$xla.gpu.triton" in text
