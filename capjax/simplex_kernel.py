@@ -46,8 +46,8 @@ def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bl
     layout, tol, max_steps, bland_after: as for :func:`simplex.solve` (static).
     block: LPs per kernel instance (a power of two): more amortizes the
       per-instance work, fewer leaves more registers per LP. ``None``: 4, the
-      fastest of 1, 2 and 4 on an H200 in float32 and float64 (docs/benchmarks.md,
-      item 29).
+      fastest in float32 and float64 of 1, 2, 4 on an H200 and of 1, 4, 8, 16
+      on an H100 (docs/benchmarks.md, item 29).
     num_warps: Triton warps per instance.
     interpret: run in Pallas's interpret mode; ``None``: when the default
       backend is not a GPU.
