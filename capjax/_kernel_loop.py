@@ -113,10 +113,12 @@ def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, 
   Args:
     live: ``live(carry) -> (B,)`` bool, the states whose loop goes on.
     step: ``step(carry, *args) -> carry``, one iteration (vmapped over the
-      batch) that only the live states take, written for the padded shapes
-      (see the module docstring): the padding starts as zeros, and the step
-      must leave it inert (as the simplex's pivots leave zero columns zero)
-      or never read it. ``capturability._masked_step`` builds both.
+      batch), written for the padded shapes (see the module docstring): the
+      padding starts as zeros, and the step must leave it inert (as the
+      simplex's pivots leave zero columns zero) or never read it. Only the
+      live states take it: with blocks of several states the kernel keeps the
+      others' carry (:func:`masked`); an instance of one state steps only
+      while that state is live, so it runs ``step`` unmasked.
     carry: a pytree of ``(B, ...)`` arrays.
     args: a pytree of ``(B, ...)`` arrays passed to ``step``, not carried.
     block: states per kernel instance (a power of two).
@@ -131,6 +133,8 @@ def masked_while(live, step, carry, args=(), *, block: int, num_warps: int = 1, 
     raise ValueError(f"block must be a power of two, got {block}")
   if interpret is None:
     interpret = _interpret()
+  if block > 1:
+    step = masked(live, step)
   c_leaves, c_def = jax.tree_util.tree_flatten(carry)
   a_leaves, a_def = jax.tree_util.tree_flatten(args)
   leaves = [jnp.asarray(x) for x in c_leaves + a_leaves]

@@ -777,8 +777,8 @@ def _loop(body, carry, running, cap, args, ctx: _Ctx, name: str):
   """
   if not ctx.kernel:
     return _masked_while(jax.vmap(functools.partial(body, ctx=ctx)), carry, running, cap, args, ctx.compact)
-  # A kernel instance of one state steps only while that state is live: no mask.
-  live, step = _masked_step(jax.vmap(functools.partial(body, ctx=ctx)), running, cap, masked=ctx.kernel > 1)
+  # (masked_while masks the step itself where a block holds several states.)
+  live, step = _masked_step(jax.vmap(functools.partial(body, ctx=ctx)), running, cap, masked=False)
   return _kernel_loop.masked_while(live, step, carry, args, block=ctx.kernel, num_warps=ctx.warps,
                                    name=f"capjax_{name}")
 
@@ -788,8 +788,8 @@ def _masked_step(body, running, cap, masked: bool = True):
 
   ``live(carry)``: the states that go on (``running`` and under ``cap``
   iterations); ``step(carry, *args)``: one iteration of ``body`` (vmapped)
-  that only those states take (``masked=False``: ``body`` itself, for a
-  caller that steps only batches of live states).
+  that only those states take (``masked=False``: ``body`` itself, for
+  ``_kernel_loop.masked_while``, which masks it where it needs to).
   """
 
   def live(c):

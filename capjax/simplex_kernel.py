@@ -68,8 +68,6 @@ def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bl
   narrow = layout._replace(width=width)
   live = jax.vmap(functools.partial(simplex.solve_live, max_steps=int(max_steps)))
   step = jax.vmap(functools.partial(simplex.solve_step, layout=narrow, tol=float(tol), bland_after=int(bland_after)))
-  # An instance of one LP steps only while that LP is live: no mask.
-  c = _kernel_loop.masked_while(live, _kernel_loop.masked(live, step) if block > 1 else step,
-                                simplex.solve_start(simplex.narrow(lp, layout, width)), block=block,
+  c = _kernel_loop.masked_while(live, step, simplex.solve_start(simplex.narrow(lp, layout, width)), block=block,
                                 num_warps=num_warps, interpret=interpret, name="capjax_lp_solve")
   return simplex.solve_result(c)

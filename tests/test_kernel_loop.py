@@ -40,7 +40,7 @@ def _toy_loop(x, flag, block):
   c = C(x=x, flag=flag, n_iter=jnp.zeros(x.shape[0], jnp.int32))
   bound = (2.0 + jnp.arange(x.shape[0], dtype=x.dtype) % 3,)
   if block:
-    return _kernel_loop.masked_while(*_masked_step(body, running, 40), c, bound, block=block)
+    return _kernel_loop.masked_while(*_masked_step(body, running, 40, masked=False), c, bound, block=block)
   return _masked_while(body, c, running, 40, bound)
 
 
