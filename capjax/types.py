@@ -17,6 +17,8 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 
+from capjax import _cpu_flags
+
 
 def _pytree(cls):
   """Registers a frozen dataclass as a pytree whose every field is a leaf."""
@@ -213,10 +215,14 @@ class Config:
       interval [m].
     bland_after: consecutive degenerate pivots after which the pivot rule
       switches from Dantzig's to Bland's (anti-cycling).
-    chunk_size: states per sequential chunk of a large batch. ``None``: 1,024
-      on CPU (the loops' per-iteration overhead spread over enough lanes while
-      their data stays in cache: 1.04-1.33x less CPU time per state than 256 at
-      batches of 1e3-1e5 on the 2-core CPU, ``docs/benchmarks.md`` item 18) and
+    chunk_size: states per sequential chunk of a large batch. ``None``: on CPU
+      64 where XLA compiles each of the engine's loops as one function
+      (:mod:`capjax._cpu_flags`, set at import: the chunk's data then stay in
+      the core's L2 cache, 1.3-1.7x the states/s of chunks of 1,024 over the
+      2-core CPU's cores, ``docs/benchmarks.md`` item 30), else 1,024 (the loops'
+      per-iteration overhead spread over enough lanes while their data stays in
+      cache: 1.04-1.33x less CPU time per state than 256 at batches of 1e3-1e5
+      on the 2-core CPU, item 18); and
       on accelerators (which want wide batches) the largest power of two up to
       2**20 whose states take at most 7 GB (:meth:`bytes_per_state`): for two
       feet (8 points) 2**19 in float32 and 2**18 in float64 (twice that with
@@ -336,7 +342,7 @@ class Config:
     if self.chunk_size is not None:
       return self.chunk_size
     if (backend or jax.default_backend()) == "cpu":
-      return 1024
+      return 64 if _cpu_flags.small_loops() else 1024
     chunk = 1 << 20
     if dtype is not None and k is not None:
       size = self.bytes_per_state(dtype, k, self.kernel(dtype, backend) > 0)

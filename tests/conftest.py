@@ -10,6 +10,13 @@ from pathlib import Path
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
   os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
+# The suite keeps XLA's thunks for the engine's loops (capjax/_cpu_flags.py, and chunks of 1,024 on the CPU): at
+# optimizer level 0 one function per loop and the thunks round differently, and the suite's tie-sensitive
+# comparisons of two programs (the kernels against the XLA loops: pivot counts on 93.5% instead of 99% of
+# pushed states) were calibrated with thunks. tests/test_cpu_flags.py runs the option in fresh processes at
+# XLA's default level, where it changes no result bit.
+os.environ.setdefault("CAPJAX_CPU_FLAGS", "0")
+
 import jax  # noqa: E402
 
 # Tests compare against a float64 oracle; float32 runs cast their inputs.
