@@ -9,7 +9,7 @@ The engine's loops are larger than 1,024 bytes, so by default each of their
 iterations is dozens of thunks. With the threshold at :data:`SMALL_LOOP_BYTES`
 every stage's loop over a chunk of 64 states (8 x 41 float64 tableaux) is one
 function, and such chunks, whose data sit in the core's L2 cache, label
-1.3-1.7x as many states per second over the 2-core CPU's two cores as chunks
+1.2-1.7x as many states per second over the 2-core CPU's two cores as chunks
 of 1,024 did without it (docs/benchmarks.md item 30). At XLA's default
 optimizer level results are bitwise the same with and without the option for
 the same chunk.

@@ -218,7 +218,7 @@ class Config:
     chunk_size: states per sequential chunk of a large batch. ``None``: on CPU
       64 where XLA compiles each of the engine's loops as one function
       (:mod:`capjax._cpu_flags`, set at import: the chunk's data then stay in
-      the core's L2 cache, 1.3-1.7x the states/s of chunks of 1,024 over the
+      the core's L2 cache, 1.2-1.7x the states/s of chunks of 1,024 over the
       2-core CPU's cores, ``docs/benchmarks.md`` item 30), else 1,024 (the loops'
       per-iteration overhead spread over enough lanes while their data stays in
       cache: 1.04-1.33x less CPU time per state than 256 at batches of 1e3-1e5
