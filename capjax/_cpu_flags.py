@@ -51,6 +51,11 @@ def apply(environ: MutableMapping[str, str]) -> bool:
   flags = environ.get("XLA_FLAGS", "")
   if environ.get("CAPJAX_CPU_FLAGS", "1") != "0" and _EXTRA not in flags:
     environ["XLA_FLAGS"] = f"{flags} {_EXTRA}={_OPTION}={SMALL_LOOP_BYTES}".strip()
+  return _sets(environ)
+
+
+def _sets(environ: Mapping[str, str]) -> bool:
+  """Whether ``environ["XLA_FLAGS"]`` sets a threshold of at least :data:`SMALL_LOOP_BYTES`."""
   return (threshold(environ.get("XLA_FLAGS", "")) or 0) >= SMALL_LOOP_BYTES
 
 
@@ -58,9 +63,7 @@ def _at_import(environ: Mapping[str, str]) -> bool:
   """Applies the option if JAX has not started a backend yet; whether it is in force."""
   # A client that already runs was started with the flags of that moment (JAX has no public query for it).
   started = getattr(jax._src.xla_bridge, "backends_are_initialized", lambda: False)  # pylint: disable=W0212
-  if started():
-    return (threshold(environ.get("XLA_FLAGS", "")) or 0) >= SMALL_LOOP_BYTES
-  return apply(environ)
+  return _sets(environ) if started() else apply(environ)
 
 
 _IN_FORCE = _at_import(os.environ)

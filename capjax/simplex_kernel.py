@@ -58,9 +58,7 @@ def solve(lp: simplex.LP, layout: simplex.Layout, tol: float, max_steps: int, bl
     ``w = _kernel_loop.pow2(layout.n_lam)`` (``T`` ``(B, m + 2, w)``, ``basis``
     ``(B, m + 2)``, ``rhs0`` / ``rhs1`` ``(B, m + 2)``).
   """
-  block = 4 if block is None else block
-  if block < 1 or block & (block - 1):
-    raise ValueError(f"block must be a power of two, got {block}")
+  block = 4 if block is None else block  # (masked_while checks that it is a power of two)
   T = jnp.asarray(lp.T)
   if T.ndim != 3 or T.shape[1:] != (layout.n_rows + 2, layout.n_cols):
     raise ValueError(f"lp.T must be (B, {layout.n_rows + 2}, {layout.n_cols}) for {layout}, got {T.shape}")

@@ -46,8 +46,9 @@ from capjax import _cpu_flags, scenarios
 s = scenarios.random_multi_contact(jax.random.PRNGKey(5), 256, 2)
 config = capjax.Config(chunk_size=64)
 run = jax.jit(lambda s: capjax.capturability(s.com, s.com_vel, s.contacts, s.mass, config=config))
-hlo = run.lower(s).compile().as_text()
-r = run(s)
+compiled = run.lower(s).compile()
+hlo = compiled.as_text()
+r = compiled(s)
 leaves = {k: np.asarray(v).tolist() for k, v in vars(r).items()}
 json.dump({"small_loops": _cpu_flags.small_loops(), "chunk": capjax.Config().chunk(),
            "small_calls": hlo.count('xla_cpu_small_call="true"'), "result": leaves}, sys.stdout)
