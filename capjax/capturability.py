@@ -176,13 +176,19 @@ def _event(lp, alpha, dalpha, g_norm, target, is_min: bool, ctx: _Ctx) -> _Event
                 c1_now=c1_now, c1_end=c1_end, out=i32(out), kind=i32(kind))
 
 
-def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
+def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx, primal_only: bool = False) -> _Walk:
   """One pivot or one event of a walk; ``target`` caps alpha (``s_min`` for Algorithm 2).
 
   Each part (primal pricing, dual pricing, the event, the pivot, the records)
   is computed only where the state needs it (:func:`_when`); that changes
   what a kernel computes, not its results (bitwise the XLA loops' on the GPUs
   measured, docs/benchmarks.md item 28).
+
+  ``primal_only``: the walk's two-phase start alone (its primal pivots at
+  ``alpha = 0``; no dual pricing, event or record). A state whose phase 2 is
+  optimal turns DUAL without a step and without counting an iteration, so
+  the full body, run next, takes the step this one would have taken in the
+  same iteration: the same pivots and events, the same ``n_iter``.
   """
   lay, tol = ctx.layout, ctx.tol
   lp = w.lp
@@ -198,13 +204,23 @@ def _walk_body(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx) -> _Walk:
   infeasible = p1 & (pc.done | pc.fail)
   in_p2 = ~p1 & (w.mode != DUAL)
   unbounded = in_p2 & pc.fail
+  use_p = (p1 | in_p2) & pc.found
+  if primal_only:
+    handoff = in_p2 & pc.done
+    ended = jnp.where(~use_p & unbounded, _UNBOUNDED, jnp.where(~use_p & infeasible, _C2, w.out))
+    return w._replace(
+        lp=_apply(ctx, use_p, lp, pc.r, pc.j, use_p),
+        mode=i32(jnp.where(use_p, jnp.where(p1, PRIMAL1, PRIMAL2), jnp.where(handoff, DUAL, w.mode))),
+        degen=jnp.where(use_p, jnp.where(pc.degenerate, w.degen + 1, 0), w.degen),
+        out=i32(ended),
+        n_pivots=w.n_pivots + use_p.astype(jnp.int32),
+        n_iter=w.n_iter + (~handoff).astype(jnp.int32))
   in_dual = (w.mode == DUAL) | (in_p2 & pc.done)
   dc = _when(ctx, in_dual, lambda lp, alpha, bland: simplex.dual_choice(lp, lay, alpha, bland, tol, ctx.branch),
              None, lp, w.alpha, bland)
   infeasible = infeasible | (in_dual & dc.fail)
   ready = in_dual & dc.done
 
-  use_p = (p1 | in_p2) & pc.found
   used = in_dual & dc.found
   r = jnp.where(use_p, pc.r, dc.r)
   j = jnp.where(use_p, pc.j, dc.j)
@@ -503,7 +519,7 @@ def _solve_batch(com, com_vel, contacts: Contacts, gravity, mass, invalid, confi
   # Stage 1: Algorithm 1.
   walk_on = ~invalid & ~zero_vel
   lp_walk = init(W, a_walk, b0, b1, 0.0, 1.0, tol)
-  w = _run_walk(_new_walk(lp_walk, speed, walk_on, ctx), g_norm, zero + config.max_alpha, True, ctx, cap)
+  w = _run_walk(_new_walk(lp_walk, speed, walk_on, ctx), g_norm, zero + config.max_alpha, True, ctx, cap, split=True)
   w = w._replace(out=jnp.where(w.n_pieces > P, _TIMEOUT, w.out).astype(jnp.int32))
   stopped = walk_on & ((w.out == _STOP) | (w.out == _UNBOUNDED))
 
@@ -829,7 +845,19 @@ def _masked_while(body, carry, running, cap, args=(), compact=()):
   return jax.tree_util.tree_map(lambda x, y: x.at[idx].set(y, mode="drop"), c, sub)
 
 
-def _run_walk(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx, cap) -> _Walk:
+def _run_walk(w: _Walk, g_norm, target, is_min: bool, ctx: _Ctx, cap, split: bool = False) -> _Walk:
+  """A walk's loop; ``split``: its two-phase start first, in a loop of its own (XLA loops only).
+
+  An XLA loop computes every part of the body for every lane (a kernel's
+  branches skip the parts no state of its block needs), and the two-phase
+  start is about 11 of the main walk's 16 iterations per state: a loop whose
+  body holds only the primal pricing and pivot runs them for less. The same
+  steps either way (``_walk_body``'s ``primal_only``); the rarer walks (C3.2,
+  C3.3) keep one loop, one less to compile.
+  """
+  if split and not ctx.kernel:
+    w = _loop(functools.partial(_walk_body, is_min=is_min, primal_only=True), w,
+              lambda c: (c.out == _RUN) & (c.mode != DUAL), cap, (g_norm, target), ctx, "walk_start")
   w = _loop(functools.partial(_walk_body, is_min=is_min), w, lambda c: c.out == _RUN, cap, (g_norm, target), ctx,
             "walk_min" if is_min else "walk_max")
   return w._replace(out=jnp.where(w.out == _RUN, _TIMEOUT, w.out).astype(jnp.int32))
