@@ -175,3 +175,31 @@ def test_flywheel_gradients_are_finite_and_it_needs_the_mass():
     capjax.capturability(state.com, state.com_vel, c, config=cfg)
   with pytest.raises(ValueError, match="angular_momentum_rate_max"):
     capjax.capturability(state.com, state.com_vel, c, 40.0, config=capjax.Config(angular_momentum_rate_max=-1.0))
+
+
+@pytest.mark.parametrize("max_iterations", [120, 12])
+def test_walk_start_loop_changes_no_result(monkeypatch, max_iterations):
+  """The main walk's two-phase start in a loop of its own (XLA loops) takes the same steps as the one loop.
+
+  Bitwise on every Result leaf, the MAX_ITERATIONS statuses of a low cap included (the start's handoff to
+  the full body counts no iteration).
+  """
+  import importlib
+  engine = importlib.import_module("capjax.capturability")
+  s = scenarios.random_multi_contact(jax.random.PRNGKey(11), 512, 2)
+  config = capjax.Config(chunk_size=64, compact=4, max_iterations=max_iterations)
+  run = lambda: jax.tree_util.tree_map(np.asarray, capjax.capturability(
+      s.com, s.com_vel, s.contacts, s.mass, config=config))
+  split = run()
+  one_loop = engine._run_walk
+  monkeypatch.setattr(engine, "_run_walk", lambda *a, split=False, **k: one_loop(*a, **k))
+  jax.clear_caches()  # the engine's jitted stages would otherwise keep the split program
+  joined = run()
+  jax.clear_caches()
+  counts = collections.Counter(split.status.tolist())
+  if max_iterations < 20:  # the cap ends some walks and not others
+    assert 0 < counts[Status.MAX_ITERATIONS] < len(split.status)
+  else:
+    assert len(counts) >= 3
+  for name, a in vars(split).items():
+    np.testing.assert_array_equal(a, getattr(joined, name), err_msg=name)
