@@ -1,6 +1,7 @@
 """The engine against the float64 oracle, the outside test data, and its API contract."""
 
 import collections
+import importlib
 
 import jax
 import jax.numpy as jnp
@@ -184,8 +185,7 @@ def test_walk_start_loop_changes_no_result(monkeypatch, max_iterations):
   Bitwise on every Result leaf, the MAX_ITERATIONS statuses of a low cap included (the start's handoff to
   the full body counts no iteration).
   """
-  import importlib
-  engine = importlib.import_module("capjax.capturability")
+  engine = importlib.import_module("capjax.capturability")  # (capjax.capturability is the function)
   s = scenarios.random_multi_contact(jax.random.PRNGKey(11), 512, 2)
   config = capjax.Config(chunk_size=64, compact=4, max_iterations=max_iterations)
   run = lambda: jax.tree_util.tree_map(np.asarray, capjax.capturability(
