@@ -127,6 +127,10 @@ def add_trial_arguments(p, out: Path, chunk: int, chunk_help: str) -> None:
   p.add_argument("--qp-stages", type=qp_stages, default=None,
                  help="QP iteration budget per stage and the fraction of the batch it takes, e.g. 50:1,450:0.125 "
                       "(default: capjax.balance.simulate.Settings)")
+  p.add_argument("--qp-solver", choices=["active_set", "admm"], default=None,
+                 help="the controller's QP solver (default: capjax.balance.simulate.Settings: active_set)")
+  p.add_argument("--qp-threads", type=int, default=None,
+                 help="host threads of the active-set solver per process (default: every core)")
   p.add_argument("--max-unsolved", type=int, default=None,
                  help="capped QP steps in a row that end a trial as UNSOLVED (default: capjax.balance.simulate.Settings)")
   p.add_argument("--slots", type=int, default=None, help="trials run at once (default: all of a setting's)")
@@ -171,9 +175,11 @@ def pause_budget(args, t_start: float):
 def trial_settings(args):
   """The :class:`capjax.balance.simulate.Settings` of :func:`add_trial_arguments`' options."""
   from capjax.balance import simulate as sim
+  d = sim.Settings()
   return sim.Settings(dt=args.dt, max_time=args.max_time, chunk=args.chunk,
-                      qp_stages=args.qp_stages or sim.Settings().qp_stages,
-                      max_unsolved=args.max_unsolved or sim.Settings().max_unsolved)
+                      qp_stages=args.qp_stages or d.qp_stages,
+                      max_unsolved=args.max_unsolved or d.max_unsolved, qp_solver=args.qp_solver or d.qp_solver,
+                      active_set=d.active_set._replace(threads=args.qp_threads))
 
 
 def states_cache_path(out: Path, setting: str, start: int, n: int, seed: int) -> Path:

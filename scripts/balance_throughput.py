@@ -1,10 +1,12 @@
-"""Throughput of the balance controller's closed loop (QP + rigid-contact step), per batch size.
+"""Throughput of the balance controller's closed loop (QP + rigid-contact step), per batch size and QP solver.
 
-  python scripts/balance_throughput.py --scene flat --batches 256 1024 4096 --steps 100
+  python scripts/balance_throughput.py --scene flat --batches 256 --steps 100 --qp-solvers admm active_set
 
-Samples pushed states (``capjax.balance.sampling``), compiles one chunk of
-``--steps`` control steps, then times a second chunk; prints trial-steps/s and
-the mean ADMM iterations per step.
+Samples pushed states (``capjax.balance.sampling``), and for each QP solver
+(``Settings.qp_solver``) compiles one chunk of ``--steps`` control steps, then
+times the next ``--chunks`` chunks on the same trials; prints trial-steps/s,
+the mean solver iterations per step and, with several solvers, each one's
+speed-up over the first.
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ def main(argv=None):
   p.add_argument("--batches", type=int, nargs="+", default=[64])
   p.add_argument("--steps", type=int, default=50)
   p.add_argument("--float32", action="store_true")
+  p.add_argument("--qp-solvers", nargs="+", default=["active_set"], choices=["admm", "active_set"],
+                 help="QP solvers to time on the same states, one after the other (the first is the baseline)")
+  p.add_argument("--chunks", type=int, default=1, help="chunks of --steps timed after the first (compiling) one")
   p.add_argument("--workers", type=int, default=None)
   p.add_argument("--pieces", action="store_true",
                  help="also time the pieces of one step (dynamics terms, QP build, one ADMM block, one polish)")
@@ -60,27 +65,38 @@ def main(argv=None):
   mx = mjx.put_model(model)
   q_dtype = dtype = jnp.float32 if args.float32 else jnp.float64
   plans = args.qp_stages or [sim.Settings().qp_stages]
-  settings = sim.Settings(chunk=args.steps, qp_stages=plans[0])
-  advance = sim.make_advance(mx, robot, settings)
   params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, q_dtype), VARIANTS[0].params())
   template = mjx.make_data(mx)
   for b in args.batches:
     q = jnp.asarray(states.qpos[:b], dtype)
     v = jnp.asarray(states.qvel[:b], dtype)
-    trial = jax.jit(lambda q, v: sim.start(mx, template, robot, q, v, settings))(q, v)
-    t0 = time.perf_counter()
-    trial = jax.block_until_ready(advance(trial, params))
-    t_compile = time.perf_counter() - t0
-    it0 = np.asarray(trial.qp_iterations).sum()
-    t0 = time.perf_counter()
-    trial = jax.block_until_ready(advance(trial, params))
-    dt = time.perf_counter() - t0
-    iters = (np.asarray(trial.qp_iterations).sum() - it0) / (b * args.steps)
-    live = int(np.sum(np.asarray(trial.outcome) == 0))
-    print(f"batch {b}: {b * args.steps / dt:.3g} trial-steps/s ({dt:.2f} s for {args.steps} steps; first chunk "
-          f"with compile {t_compile:.1f} s), {iters:.1f} ADMM iterations/step, {live} still running", flush=True)
-    if args.pieces:
-      time_pieces(mx, template, robot, settings, params, trial, plans, args.sub_batches)
+    rates = {}
+    for solver in args.qp_solvers:
+      settings = sim.Settings(chunk=args.steps, qp_stages=plans[0], qp_solver=solver)
+      advance = sim.make_advance(mx, robot, settings)
+      trial = jax.jit(lambda q, v: sim.start(mx, template, robot, q, v, settings))(q, v)
+      t0 = time.perf_counter()
+      trial = jax.block_until_ready(advance(trial, params))
+      t_compile = time.perf_counter() - t0
+      it0 = np.asarray(trial.qp_iterations).sum()
+      steps0 = np.asarray(trial.steps).sum()
+      t0 = time.perf_counter()
+      for _ in range(args.chunks):
+        trial = jax.block_until_ready(advance(trial, params))
+      dt = time.perf_counter() - t0
+      # Trial-steps actually run: lanes whose trial ended stop counting.
+      done = int(np.asarray(trial.steps).sum() - steps0)
+      iters = (np.asarray(trial.qp_iterations).sum() - it0) / max(done, 1)
+      live = int(np.sum(np.asarray(trial.outcome) == 0))
+      rates[solver] = done / dt
+      print(f"batch {b}, {solver}: {done / dt:.4g} trial-steps/s ({done} trial-steps in {dt:.2f} s; first chunk "
+            f"with compile {t_compile:.1f} s), {iters:.2f} solver iterations/step, {live} of {b} still running; "
+            f"outcomes {np.bincount(np.asarray(trial.outcome), minlength=6).tolist()}", flush=True)
+      if args.pieces and solver == "admm":
+        time_pieces(mx, template, robot, settings, params, trial, plans, args.sub_batches)
+    base = args.qp_solvers[0]
+    for solver in args.qp_solvers[1:]:
+      print(f"batch {b}: {solver} runs {rates[solver] / rates[base]:.1f}x the trial-steps/s of {base}", flush=True)
 
 
 def _timed(fn, *args, repeat=5):

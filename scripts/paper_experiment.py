@@ -100,7 +100,7 @@ def report(summaries, args, seconds, command) -> str:
   lines += ["", "Ground truth per setting (outcome of the last controller tried; recoveries per variant):", ""]
   for s in summaries:
     runs = "; ".join(f"{v['variant']}: {v['trials']} trials, {v['steps']} steps, "
-                     f"{v['mean_qp_iterations']:.0f} ADMM iterations/step, {v['qp_unsolved_steps']} capped QPs"
+                     f"{v['mean_qp_iterations']:.0f} QP solver iterations/step, {v['qp_unsolved_steps']} capped QPs"
                      for v in s["variant_runs"])
     lines.append(f"- **{s['setting']}** ({s['scene']}): {s['outcomes']}; recovered by {s['recovered_by_variant']}. "
                  f"{runs}. Controller {s['seconds_controller']:.0f} s (all variants in one batch), "

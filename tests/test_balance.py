@@ -8,6 +8,7 @@ import pytest
 import scipy.linalg
 from mujoco import mjx
 
+from capjax.balance import active_set
 from capjax.balance import controller as ctl
 from capjax.balance import qp as qp_lib
 from capjax.balance import simulate as sim
@@ -169,10 +170,17 @@ def test_controller_qp_matches_clarabel(flat):
     P, q, A, l, u = build(take(T), jnp.asarray(Q[idx]), jnp.asarray(V[idx]), take(ref))
     sol = _solve(P, q, A, l, u)
     assert np.all(np.asarray(sol.status) == qp_lib.QPStatus.SOLVED)
+    exact = active_set.solve_batch(P, q, A, l, u, bounds=ctl.bound_layout(robot, m.nv))
+    assert np.all(np.asarray(exact.status) == qp_lib.QPStatus.SOLVED)
     for j in range(len(idx)):
       args = [np.asarray(x[j]) for x in (P, q, A, l, u)]
       r = reference_qp(*args)
       assert r.status == "solved"
+      # The active-set solve is exact: its cost within 1e-6 of Clarabel's, its constraints to 1e-6.
+      xe = np.asarray(exact.x[j])
+      assert abs(0.5 * xe @ args[0] @ xe + args[1] @ xe - r.cost) <= 1e-6 * (1.0 + abs(r.cost)), variant.name
+      Axe = args[2] @ xe
+      assert np.maximum(np.maximum(Axe - args[4], args[3] - Axe), 0.0).max() <= 1e-6 * (1.0 + np.abs(Axe).max())
       x = np.asarray(sol.x[j])
       cost = 0.5 * x @ args[0] @ x + args[1] @ x
       # The cost's constant part (w_com |g - ddc_des|^2 ...) is dropped: compare on a shifted scale.
@@ -222,7 +230,7 @@ def test_a_qp_left_unsolved_step_after_step_ends_the_trial(flat):
   m, mx, robot, q0, terms = flat
   Q, V = _states(m, q0, terms, 2, seed=6, speed=0.2)
   # A tolerance no ADMM block reaches and no polish: every step hits its budget.
-  never = sim.Settings(max_time=0.2, chunk=20, max_unsolved=3, qp_stages=((25, 1.0),),
+  never = sim.Settings(max_time=0.2, chunk=20, max_unsolved=3, qp_stages=((25, 1.0),), qp_solver="admm",
                        qp=qp_lib.QPSettings(eps_abs=1e-16, eps_rel=1e-16, polish=False))
   r = sim.run_trials(m, robot, Q, V, settings=never)
   assert list(r.outcome) == [sim.Outcome.UNSOLVED] * 2 and list(r.steps) == [3, 3], r

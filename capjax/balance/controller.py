@@ -534,6 +534,18 @@ def command(terms: Terms, sol: qp_lib.QPSolution, robot: Robot) -> Command:
   return Command(dv=dv, tau=tau, forces=forces, solution=sol)
 
 
+def bound_layout(robot: Robot, nv: int):
+  """The rows of :func:`balance_qp`'s ``A`` that bound one unknown each (generator coefficients, joint
+  accelerations), as a :class:`capjax.balance.active_set.BoundLayout`."""
+  from capjax.balance.active_set import BoundLayout
+  K = robot.contact_body.shape[0]
+  nu, nl = nv - 6, 4 * K
+  first = contact_rows(robot) + 6 + nu  # after the contact, base and torque rows
+  rows = np.arange(first, first + nl + nu)
+  cols = np.concatenate([np.arange(nv, nv + nl), np.arange(6, nv)])
+  return BoundLayout(rows=rows, cols=cols)
+
+
 def qp_problem_size(robot: Robot, nv: int, centroidal_rows: bool = False) -> Tuple[int, int]:
   """``(n, m)``: unknowns and constraint rows of the controller's QP."""
   K = robot.contact_body.shape[0]

@@ -119,7 +119,9 @@ class QPSettings(NamedTuple):
   polish_bound_tol: float = 0.0
 
 
-class _Scaled(NamedTuple):
+class Scaled(NamedTuple):
+  """A QP after :func:`ruiz`, with its scaling."""
+
   P: jax.Array
   q: jax.Array
   A: jax.Array
@@ -130,8 +132,12 @@ class _Scaled(NamedTuple):
   c: jax.Array  # cost scale
 
 
-def _ruiz(P, q, A, l, u, iterations):
-  """Ruiz equilibration of the KKT matrix ``[[P, A'], [A, 0]]`` (OSQP, Alg. 2)."""
+def ruiz(P, q, A, l, u, iterations):
+  """Ruiz equilibration of the KKT matrix ``[[P, A'], [A, 0]]`` (OSQP, Alg. 2): the scaled problem.
+
+  The scaled QP has ``P_s = c D P D``, ``q_s = c D q``, ``A_s = E A D``, bounds ``E l``, ``E u``; its
+  solution ``x_s`` and multipliers ``y_s`` give ``x = D x_s`` and ``y = E y_s / c``.
+  """
   n, m = P.shape[0], A.shape[0]
   D, E, c = jnp.ones(n, P.dtype), jnp.ones(m, P.dtype), jnp.ones((), P.dtype)
   guard = lambda v: jnp.where(v < 1e-4, 1.0, jnp.minimum(v, 1e4))
@@ -144,7 +150,7 @@ def _ruiz(P, q, A, l, u, iterations):
     Ps, qs = c * D[:, None] * P * D[None, :], c * D * q
     gamma = 1.0 / guard(jnp.maximum(jnp.mean(jnp.max(jnp.abs(Ps), 0)), jnp.max(jnp.abs(qs))))
     c = c * gamma
-  return _Scaled(P=c * D[:, None] * P * D[None, :], q=c * D * q, A=E[:, None] * A * D[None, :], l=E * l, u=E * u,
+  return Scaled(P=c * D[:, None] * P * D[None, :], q=c * D * q, A=E[:, None] * A * D[None, :], l=E * l, u=E * u,
                  D=D, E=E, c=c)
 
 
@@ -178,7 +184,7 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
   s = settings
   dt = P.dtype
   n, m = P.shape[0], A.shape[0]
-  S = _ruiz(P, q, A, l, u, s.ruiz_iterations)
+  S = ruiz(P, q, A, l, u, s.ruiz_iterations)
   is_eq = (u - l) <= 1e-9 * (1.0 + jnp.abs(u))
   rho_w = jnp.where(is_eq, s.equality_rho_factor, 1.0)
   if init is None:
@@ -350,7 +356,7 @@ def solve_qp_batch(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: 
   return sol
 
 
-def _polish(S: _Scaled, is_eq, x, y, s: QPSettings):
+def _polish(S: Scaled, is_eq, x, y, s: QPSettings):
   """OSQP's polish, in the scaled problem: ``(x, y, ok)``.
 
   Rows whose multiplier is clearly nonzero (or equalities) are taken as active

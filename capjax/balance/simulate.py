@@ -57,6 +57,7 @@ import numpy as np
 from mujoco import mjx
 
 from capjax.balance import controller as ctl
+from capjax.balance import active_set
 from capjax.balance import qp as qp_lib
 
 
@@ -82,8 +83,11 @@ class Trial(NamedTuple):
     outcome: ``(B,)`` int32 :class:`Outcome`; time: ``(B,)`` time simulated [s].
     steps: ``(B,)`` control steps done; unsolved: ``(B,)`` steps whose QP hit its cap;
     unsolved_run: ``(B,)`` of those, the ones in a row up to now.
-    qp_iterations: ``(B,)`` ADMM iterations summed over the steps.
+    qp_iterations: ``(B,)`` QP solver iterations summed over the steps (ADMM's, or the
+      active-set method's working-set changes).
     max_drift: ``(B,)`` largest contact-point displacement so far [m].
+    qp_scale: the :class:`~capjax.balance.active_set.Scaling` of the trial's first QP, in which
+      the active-set solver solves all its QPs (unused by ADMM, which scales each QP).
   """
 
   qpos: jax.Array
@@ -97,6 +101,7 @@ class Trial(NamedTuple):
   unsolved_run: jax.Array
   qp_iterations: jax.Array
   max_drift: jax.Array
+  qp_scale: active_set.Scaling
 
 
 class Settings(NamedTuple):
@@ -109,7 +114,11 @@ class Settings(NamedTuple):
     max_unsolved: steps in a row without a QP solution that end a trial (``UNSOLVED``).
     centroidal_rows: give the QP the rows of the zero-angular-momentum and straight-path variants
       (:data:`capjax.balance.controller.ANALYSIS_VARIANTS`); 5 more rows for every variant.
-    qp: the QP solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
+    qp_solver: ``"active_set"`` (DAQP on the host, :mod:`capjax.balance.active_set`: exact, the
+      default) or ``"admm"`` (:func:`capjax.balance.qp.solve_qp_batch`, on the device). The same QP;
+      docs/benchmarks_balance.md compares their speed and their trials' verdicts.
+    active_set: the active-set solver's :class:`~capjax.balance.active_set.ActiveSetSettings`.
+    qp: the ADMM solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
       ``eps`` 1e-3 suffices because the polish makes solutions exact where it
       succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5. ``polish_bound_tol``
       1e-3 (session 16, ``scripts/polish_check.py`` on 128 mid-run lanes of the
@@ -133,6 +142,8 @@ class Settings(NamedTuple):
   qp_stages: Tuple[Tuple[int, float], ...] = ((0, 1.0), (500, 0.25))
   gains: ctl.Gains = ctl.Gains()
   centroidal_rows: bool = False
+  qp_solver: str = "active_set"
+  active_set: active_set.ActiveSetSettings = active_set.ActiveSetSettings()
 
 
 def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, settings: Settings = Settings(),
@@ -157,8 +168,9 @@ def start(model: mjx.Model, template: mjx.Data, robot: ctl.Robot, qpos, qvel, se
   i0 = jnp.zeros(B, jnp.int32)
   warm = qp_lib.QPSolution(x=z(n), y=z(m), z=z(m), status=i0, iterations=i0, primal_residual=z(),
                            dual_residual=z(), rho=z() + settings.qp.rho, polished=jnp.zeros(B, bool))
+  scale = active_set.Scaling(D=z(n) + 1, E=z(m) + 1, c=z() + 1)  # replaced at the first step
   return Trial(qpos=qpos, qvel=qvel, ref=ref, warm=warm, outcome=i0, time=z(), steps=i0, unsolved=i0,
-               unsolved_run=i0, qp_iterations=i0, max_drift=z())
+               unsolved_run=i0, qp_iterations=i0, max_drift=z(), qp_scale=scale)
 
 
 def _step(model, template, robot, variant, settings: Settings, t: Trial) -> Trial:
@@ -167,9 +179,26 @@ def _step(model, template, robot, variant, settings: Settings, t: Trial) -> Tria
   P, q, A, l, u = jax.vmap(lambda tm, q, v, r, p: ctl.balance_qp(tm, q, v, r, robot, p, settings.gains, settings.dt,
                                                         settings.centroidal_rows))(
       terms, t.qpos, t.qvel, t.ref, variant)
-  # Ended trials (still in the batch until the chunk ends) skip the hard-lane stages.
-  sol = qp_lib.solve_qp_batch(P, q, A, l, u, settings=settings.qp, init=t.warm, stages=settings.qp_stages,
-                              active=t.outcome == Outcome.RUNNING)
+  running = t.outcome == Outcome.RUNNING
+  if settings.qp_solver == "active_set":
+    # A trial's first QP fixes the scaling of all its QPs (a batch-wide equilibration
+    # only in steps where some trial starts: chunks that refill lanes).
+    fresh = running & (t.steps == 0)
+    pick = lambda new, old: jax.tree_util.tree_map(
+        lambda a, b: jnp.where(fresh.reshape(fresh.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+    scale = jax.lax.cond(jnp.any(fresh),
+                         lambda: pick(active_set.scaling(P, q, A, l, u, settings.active_set.ruiz_iterations),
+                                      t.qp_scale),
+                         lambda: t.qp_scale)
+    sol = active_set.solve_batch(P, q, A, l, u, init=t.warm, active=running, scale=scale,
+                                 bounds=ctl.bound_layout(robot, model.nv), settings=settings.active_set)
+    t = t._replace(qp_scale=scale)
+  elif settings.qp_solver == "admm":
+    # Ended trials (still in the batch until the chunk ends) skip the hard-lane stages.
+    sol = qp_lib.solve_qp_batch(P, q, A, l, u, settings=settings.qp, init=t.warm, stages=settings.qp_stages,
+                                active=running)
+  else:
+    raise ValueError(f"unknown qp_solver {settings.qp_solver!r}; choose 'active_set' or 'admm'")
   cmd = jax.vmap(lambda tm, s: ctl.command(tm, s, robot))(terms, sol)
   return jax.vmap(lambda t, terms, cmd: _advance_one(settings, t, terms, cmd))(t, terms, cmd)
 
