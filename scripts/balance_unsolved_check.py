@@ -87,7 +87,7 @@ def main(argv=None):
   else:
     states = sampling.sample_initial_states(args.scene, args.n, seed=args.seed, workers=args.workers)
   settings = sim.Settings(max_time=args.max_time, qp_stages=args.qp_stages or sim.Settings().qp_stages,
-                          centroidal_rows=args.centroidal_rows,
+                          centroidal_rows=args.centroidal_rows, qp_solver="admm",  # the ADMM budget's question
                           max_unsolved=args.max_unsolved or sim.Settings().max_unsolved)
   if args.residuals:
     settings = settings._replace(chunk=1)

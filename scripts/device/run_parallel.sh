@@ -8,7 +8,7 @@
 set -o pipefail
 . scripts/device/setup.sh
 script=$1 setting=$2 start=$3 n=$4 procs=$5; shift 5
-scene=$(python -c "from capjax.balance.experiment import SETTINGS; print(SETTINGS['$setting'])" 2>/dev/null)
+scene=$(python -c "from capjax.balance.experiment import SETTINGS; print(SETTINGS['$setting'])" 2>/dev/null | tail -n 1)
 mkdir -p out/states "$OUT/parts"
 if [ ! -f "out/states/initial_$scene.npz" ]; then
   python -m capjax.balance.sampling --scene "$scene" --n $((start + n)) --workers "$(nproc)" \
@@ -27,8 +27,15 @@ for i in $(seq 0 $((procs - 1))); do
 done
 rc=0
 for p in "${pids[@]}"; do wait "$p" || rc=1; done
-cp out/par/"$setting"/p*/"$setting"*.npz out/par/"$setting"/p*/"$setting"*.json "$OUT/parts/" 2>/dev/null
-tail -n 3 out/par/"$setting"/p0/log.txt
-grep -h "trial-steps\|seconds\|Error\|error" out/par/"$setting"/p*/log.txt | grep -v warp | head -5
-echo "exit $rc"; ls "$OUT/parts" | head -40
+# finished parts (never the checkpoints), one log, and the paused lanes' checkpoints as one split tar
+for f in out/par/"$setting"/p*/"$setting"*; do
+  case "$f" in *.checkpoint.npz|*.states_*) ;; *.npz|*.json) cp "$f" "$OUT/parts/";; esac
+done
+for i in $(seq 0 $((procs - 1))); do
+  [ -f out/par/$setting/p$i/log.txt ] && { echo "== p$i"; grep -v "warp\|libtpu" out/par/$setting/p$i/log.txt | tail -n 12; }
+done > "$OUT/logs.txt"
+ck=$(ls out/par/"$setting"/p*/*.checkpoint.npz 2>/dev/null)
+[ -n "$ck" ] && tar cf - $ck | split -b 15M - "$OUT/ckpt.tar.part"
+grep -h "trial-steps\|Error" "$OUT/logs.txt" | head -5
+echo "exit $rc"; ls "$OUT/parts" | wc -l
 exit $rc
