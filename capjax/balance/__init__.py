@@ -11,6 +11,7 @@
 * :mod:`capjax.balance.experiment`: labels, ground truth, ROC curves (Fig. 4).
 """
 
+from capjax import _quiet_mjx  # noqa: F401  (first: MJX without Warp's import messages)
 from capjax.balance.controller import ANALYSIS_VARIANTS, VARIANTS, Gains, Robot, Variant, make_robot
 from capjax.balance.qp import QPSettings, QPSolution, QPStatus, solve_qp
 from capjax.balance.simulate import (GroundTruth, Outcome, Program, Settings, Trials, best_of_variants, com_paths,

@@ -11,6 +11,8 @@ does not import it. Parts:
 
 from __future__ import annotations
 
+from capjax import _quiet_mjx  # noqa: F401  (first: MJX without Warp's import messages)
+
 from capjax.mjx.bridge import (DEFAULT_MARGIN, centroidal_state, com_state, extract_contacts, robot_bodies,
                                robot_geoms, root_body)
 from capjax.mjx.rollout import label_rollout, make_rollout, pd_controller, sample_pushes

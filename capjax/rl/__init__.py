@@ -17,6 +17,8 @@ capjax terms and compares their fall rates on fixed test pushes;
 
 from __future__ import annotations
 
+from capjax import _quiet_mjx  # noqa: F401  (first: MJX without Warp's import messages)
+
 from capjax.rl.env import CapturabilityWrapper, PushRecoveryEnv, State
 from capjax.rl.ppo import PPO, PPOConfig, TrainResult
 from capjax.rl.terms import (OBS_SIZE, FallCarry, Terms, TermsConfig, capjax_terms, init_carry, observation,
