@@ -1,8 +1,7 @@
 """capjax: batched, differentiable zero-step capturability in JAX."""
 
-# First: XLA reads its CPU options when JAX starts a backend (capjax/_cpu_flags.py).
-from capjax import _cpu_flags  # noqa: F401  isort: skip
 from capjax import baselines, metrics, scenarios
+from capjax._cpu_flags import configure_cpu
 from capjax.baselines import (capture_point, capture_point_margin, convex_hull, polygon_signed_distance,
                               static_equilibrium_robustness, support_polygon)
 from capjax.batching import capturability_chunked
@@ -16,6 +15,7 @@ __all__ = [
     "capturability",
     "capturability_chunked",
     "label_sharded",
+    "configure_cpu",
     "scenarios",
     "baselines",
     "metrics",

@@ -1,4 +1,4 @@
-"""XLA:CPU's small-loop option, set when capjax is imported, and whether it is in force.
+"""XLA:CPU's small-loop option: :func:`configure_cpu` sets it, :func:`small_loops` says whether it is asked for.
 
 XLA's CPU runtime runs a program as a sequence of thunks (one per fusion,
 copy, conditional, ...), each a pass over its lanes plus a dispatch of about
@@ -15,13 +15,17 @@ optimizer level results are bitwise the same with and without the option for
 the same chunk.
 
 The option is a process-wide setting of XLA (a ``--xla_backend_extra_options``
-entry of ``XLA_FLAGS``), read once, when JAX starts its CPU client, so it is
-added at import, before any computation, and only when ``XLA_FLAGS`` has no
-``--xla_backend_extra_options`` of its own (a second one would replace the
-user's). It applies to every loop of the process below that size, not only
-capjax's: each then runs on one thread. ``CAPJAX_CPU_FLAGS=0`` in the
-environment keeps ``XLA_FLAGS`` as it is (the engine then uses chunks of
-1,024 states on the CPU, :meth:`capjax.Config.chunk`).
+entry of ``XLA_FLAGS``), read once, when JAX starts its CPU client. It applies
+to every loop of the process below that size, not only capjax's: each then
+runs on one thread. So importing capjax changes nothing; a program that wants
+the option calls :func:`capjax.configure_cpu` before it runs anything with JAX
+(the ``capjax`` command line and the benchmark scripts do). It is added only
+when ``XLA_FLAGS`` has no ``--xla_backend_extra_options`` of its own (a second
+one would replace the user's), and not at all with ``CAPJAX_CPU_FLAGS=0``.
+:meth:`capjax.Config.chunk` reads :func:`small_loops` when a program is traced:
+chunks of 64 states on the CPU where ``XLA_FLAGS`` asks for the option, else
+1,024. Set after JAX's CPU client started, the flag is not in force and the
+64-state chunks only run slower (the labels are the same).
 """
 
 from __future__ import annotations
@@ -29,8 +33,6 @@ from __future__ import annotations
 import os
 import re
 from typing import Mapping, MutableMapping, Optional
-
-import jax
 
 SMALL_LOOP_BYTES = 10_000_000
 _OPTION = "xla_cpu_small_while_loop_byte_threshold"
@@ -59,16 +61,16 @@ def _sets(environ: Mapping[str, str]) -> bool:
   return (threshold(environ.get("XLA_FLAGS", "")) or 0) >= SMALL_LOOP_BYTES
 
 
-def _at_import(environ: Mapping[str, str]) -> bool:
-  """Applies the option if JAX has not started a backend yet; whether it is in force."""
-  # A client that already runs was started with the flags of that moment (JAX has no public query for it).
-  started = getattr(jax._src.xla_bridge, "backends_are_initialized", lambda: False)  # pylint: disable=W0212
-  return _sets(environ) if started() else apply(environ)
+def configure_cpu(environ: Optional[MutableMapping[str, str]] = None) -> bool:
+  """Asks XLA:CPU to compile the engine's loops as one function each (the module docstring says what else).
 
-
-_IN_FORCE = _at_import(os.environ)
+  Call it before JAX runs its first computation in the process: it edits
+  ``XLA_FLAGS`` (``os.environ`` by default), which JAX reads once. Returns
+  whether the flags now ask for the option.
+  """
+  return apply(os.environ if environ is None else environ)
 
 
 def small_loops() -> bool:
-  """Whether this process's CPU client compiles the engine's loops over 64-state chunks as one function each."""
-  return _IN_FORCE
+  """Whether this process's ``XLA_FLAGS`` ask for the small-loop option (:func:`configure_cpu`)."""
+  return _sets(os.environ)

@@ -40,7 +40,7 @@ import jax
 import numpy as np
 
 import capjax
-from capjax import scenarios
+from capjax import configure_cpu, scenarios
 from capjax._progress import Progress
 from capjax import baselines
 from capjax.batching import capturability_chunked, map_chunked
@@ -189,6 +189,8 @@ def use_compile_cache(directory) -> Optional[Path]:
 def main(argv: Optional[Sequence[str]] = None) -> int:
   """Runs the ``capjax`` command line on ``argv`` and returns the exit code."""
   argv = sys.argv[1:] if argv is None else list(argv)
+  # A program of its own, so the process-wide XLA:CPU option is its to set (before JAX runs anything).
+  configure_cpu()
   parser = build_parser()
   args = parser.parse_args(argv)
   args.argv = argv  # recorded in the outputs

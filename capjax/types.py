@@ -217,7 +217,7 @@ class Config:
       switches from Dantzig's to Bland's (anti-cycling).
     chunk_size: states per sequential chunk of a large batch. ``None``: on CPU
       64 where XLA compiles each of the engine's loops as one function
-      (:mod:`capjax._cpu_flags`, set at import: the chunk's data then stay in
+      (:func:`capjax.configure_cpu` asks for it: the chunk's data then stay in
       the core's L2 cache, 1.2-1.7x the states/s of chunks of 1,024 over the
       2-core CPU's cores, ``docs/benchmarks.md`` item 30), else 1,024 (the loops'
       per-iteration overhead spread over enough lanes while their data stays in

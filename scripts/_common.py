@@ -16,6 +16,12 @@ from pathlib import Path
 
 import jax
 
+import capjax
+
+# The scripts are programs: each asks for XLA:CPU's small-loop option before it computes anything, as the
+# command line does (capjax.configure_cpu; CAPJAX_CPU_FLAGS=0 leaves XLA_FLAGS as they are).
+capjax.configure_cpu()
+
 
 def cpu_model() -> str:
   """The CPU's model name (``/proc/cpuinfo``), or what ``platform`` knows."""

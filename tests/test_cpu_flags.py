@@ -1,4 +1,4 @@
-"""capjax._cpu_flags: XLA:CPU's small-loop option, set at import, and the chunk that follows it."""
+"""capjax._cpu_flags: XLA:CPU's small-loop option, set by capjax.configure_cpu, and the chunk that follows it."""
 
 import json
 import os
@@ -41,7 +41,12 @@ import json, sys
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
+import os
+before = dict(os.environ)
 import capjax
+assert dict(os.environ) == before, "importing capjax changed the environment"
+if sys.argv[1] == "on":
+  capjax.configure_cpu()
 from capjax import _cpu_flags, scenarios
 s = scenarios.random_multi_contact(jax.random.PRNGKey(5), 256, 2)
 config = capjax.Config(chunk_size=64)
@@ -55,19 +60,19 @@ json.dump({"small_loops": _cpu_flags.small_loops(), "chunk": capjax.Config().chu
 """
 
 
-def _child(**env):
+def _child(mode, **env):
   # XLA's defaults, not the suite's (conftest.py turns LLVM's optimizer off, and at that level the one
-  # function per loop and the thunks round differently), nor the option this process's import added.
+  # function per loop and the thunks round differently).
   base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "CAPJAX_CPU_FLAGS")}
-  out = subprocess.run([sys.executable, "-c", _CHILD], env={**base, **env}, capture_output=True, text=True,
+  out = subprocess.run([sys.executable, "-c", _CHILD, mode], env={**base, **env}, capture_output=True, text=True,
                        timeout=600, check=True)
   return json.loads(out.stdout)
 
 
-def test_import_sets_the_option_and_results_do_not_change():
+def test_configure_cpu_sets_the_option_the_import_does_not_and_results_do_not_change():
   """In a fresh process, at XLA's default optimizer level: every result leaf bitwise the same."""
-  on = _child()
-  off = _child(CAPJAX_CPU_FLAGS="0")
+  on = _child("on")
+  off = _child("off")
   assert on["small_loops"] and on["chunk"] == 64
   assert not off["small_loops"] and off["chunk"] == 1024
   # Every stage's loop over the chunk is one function with the option, none without it.

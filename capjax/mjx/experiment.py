@@ -180,14 +180,13 @@ _ACCELERATOR_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_pl
 def pin_to_one_cpu(cpu: Optional[int] = None) -> Optional[int]:
   """Restricts this process to one CPU core, if that can still help; returns the core or ``None``.
 
-  It acts only where JAX's backends are not initialized yet (XLA sizes its
-  thread pools from the affinity when it starts), no accelerator plugin is
-  installed and ``JAX_PLATFORMS`` does not ask for one, and more than one core is
-  available. ``cpu`` picks the core (default: the first allowed one). See the
-  module docstring for why.
+  Call it before JAX runs anything in the process (XLA sizes its thread pools
+  from the affinity when it starts; called later, the pools keep their size).
+  It acts only where no accelerator plugin is installed and ``JAX_PLATFORMS``
+  does not ask for one, and more than one core is available. ``cpu`` picks the
+  core (default: the first allowed one). See the module docstring for why.
   """
-  from jax._src import xla_bridge
-  if not hasattr(os, "sched_setaffinity") or xla_bridge.backends_are_initialized():
+  if not hasattr(os, "sched_setaffinity"):
     return None
   platforms = os.environ.get("JAX_PLATFORMS", "")
   if platforms and platforms.split(",")[0].strip() != "cpu":
