@@ -9,31 +9,32 @@ for a batch of small dense QPs, exactly (to round-off) where ADMM is accurate
 only to its tolerance: an active-set method ends on the KKT point of its final
 working set, or on a certificate of infeasibility. The steps:
 
-1. Ruiz equilibration of each QP (:func:`capjax.balance.qp.ruiz`, the same as
-   ADMM's), and ``regularization * I`` added to the scaled ``P``: the
-   controller's ``P`` has a condition number near 1e14 (the base's 2e-8
-   weight), which an active-set method's factorizations do not survive.
+1. Ruiz equilibration (:func:`capjax.balance.qp.ruiz`, the same as ADMM's),
+   of each QP or, with ``scale``, a scaling given (a trial's first QP's):
+   the controller's ``P`` has a condition number near 1e14 (the base's 2e-8
+   weight), which an active-set method's factorizations do not survive
+   unscaled. Scaled, they need no regularization (``regularization`` adds
+   ``r I`` to the scaled ``P``, 0 by default).
 2. Rows of ``A`` that bound one unknown (``bounds``, a static layout such as
    :func:`capjax.balance.controller.bound_layout`) become simple bounds, which
    DAQP handles without a row of its factorization.
-3. The working set starts from the warm start's multipliers (a control loop's
-   active set rarely changes from one step to the next, so most QPs take one
-   or two iterations); where that start fails (a working set that is no
-   longer independent, a cycle, the iteration cap), the QP is solved again
-   from the equalities alone.
+3. The working set starts from the warm start's nonzero multipliers (a
+   control loop's active set changes little from one step to the next);
+   where that start fails (a working set no longer independent, a cycle, the
+   iteration cap), the QP is solved again from the equalities alone.
 4. DAQP runs on the host through :func:`jax.pure_callback`, on a pool of
    threads (it releases the GIL), one QP at a time; the result returns to
    the device unscaled, with its residuals.
 
 Why a library here: DAQP (Arnstrom, Bemporad & Axehill, *A dual active-set
-solver for embedded quadratic programming using recursive LDL' updates*,
+solver for embedded quadratic programming using recursive LDL^T updates*,
 IEEE TAC 2022; MIT licence, wheels on the package index) is a maintained C
-solver made for exactly this size of problem, and on the controller's QPs it
-is 10-20x faster than our ADMM on the CPU with exact answers
-(``docs/benchmarks_balance.md``). Its cost is the host round trip: on a GPU
-the QPs travel to the host every control step, so there
-:func:`capjax.balance.qp.solve_qp_batch` (ADMM, on the device) remains the
-choice for batches too wide for the host's cores.
+solver made for problems of this size, exact where our ADMM stops at its
+tolerance or its iteration budget, and several times faster per control
+step on the CPU (``docs/benchmarks_balance.md``). Its cost is the host round
+trip: on a GPU the QPs would travel to the host every control step, so there
+:func:`capjax.balance.qp.solve_qp_batch` (ADMM, on the device) remains an
+option; a GPU machine's host cores can also run the trials on the CPU.
 """
 
 from __future__ import annotations

@@ -12,7 +12,10 @@ contacts hold exactly as long as the QP is feasible. A trial ends
 * ``TIMEOUT`` at ``max_time`` without either (counted as a fall, reported apart);
 * ``UNSOLVED`` when the QP solver used its whole budget without a solution or
   an infeasibility certificate on ``max_unsolved`` steps in a row (a fall,
-  reported apart). ADMM certifies infeasibility slowly on these QPs: on a
+  reported apart). The default active-set solver (``Settings.qp_solver``)
+  either solves a QP or certifies it infeasible, so it ends a trial
+  ``UNSOLVED`` only on a numerical failure; the rest of this item is about
+  the ADMM solver. ADMM certifies infeasibility slowly on these QPs: on a
   sample of 327 budget-capped controller QPs, Clarabel called 252 infeasible,
   and the trials that stay capped step after step are the infeasible ones. A
   trial that went on would apply commands that violate the constraints (feet
