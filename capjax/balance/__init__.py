@@ -1,7 +1,9 @@
 """The paper's balance controller and experiment (Sec. V, App. D): the ground truth for fall prediction.
 
+* :mod:`capjax.balance.active_set`: the controller's QP by DAQP's dual active-set
+  method on the host (exact; the default, ``Settings.qp_solver``).
 * :mod:`capjax.balance.qp`: a dense QP solver with a fixed iteration cap (OSQP's
-  ADMM, with polish and infeasibility certificates), batched under ``vmap``.
+  ADMM, with polish and infeasibility certificates), batched under ``vmap`` on the device.
 * :mod:`capjax.balance.controller`: task-space inverse dynamics as one QP per
   control step (App. D), its three variants (Sec. V-A) and the analysis variants
   (Sec. V-D), the dynamics terms from MJX.
