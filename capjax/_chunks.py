@@ -27,6 +27,6 @@ def map_chunks(fn, args, chunk: int):
   chunked = jax.tree_util.tree_map(lambda x: x.reshape((-1, chunk) + x.shape[1:]), padded)
   # No jax.checkpoint around a chunk, though it would bound a gradient's memory by the chunk: on XLA:CPU
   # (jax 0.10.2) the checkpointed gradient of 8,192 states in chunks of 1,024 deadlocked on its first run
-  # (docs/benchmarks.md item 20, session 28). So reverse mode keeps every chunk's residuals.
+  # (docs/benchmarks.md item 20). So reverse mode keeps every chunk's residuals.
   out = jax.lax.map(lambda a: fn(*a), chunked)
   return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)

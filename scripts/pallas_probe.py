@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Which construct of a simplex kernel the GPU's Triton compiler takes, one small kernel at a time.
 
-Session 28 saw XLA's compilation of ``simplex_kernel.solve`` (then a kernel of its own) end in a segmentation
+On 2026-12-21 XLA's compilation of ``simplex_kernel.solve`` (then a kernel of its own) ended in a segmentation
 fault on an H200 (jax 0.11.2). This script compiles and runs a ladder of kernels, each adding one construct (a
 3-D block, a one-hot column or row read, the first-argmin, a ``while_loop`` carrying a block, the whole solve:
 now ``simplex.solve_step`` in ``_kernel_loop.masked_while``), each in its own process so that a crash ends only

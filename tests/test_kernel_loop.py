@@ -126,7 +126,7 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
     a, b = getattr(want, f)[same], getattr(got, f)[same]
     np.testing.assert_allclose(b, a, rtol=tol, atol=tol, err_msg=f)
   # Pivot counts for the same status. The hanging states' degenerate restarts break ties on the last bits, and
-  # a kernel is another program: with session 30's full-tableau kernels in one-state blocks 20 (float64) and 12
+  # a kernel is another program: with the full-tableau kernels of 2026-12-22 in one-state blocks 20 (float64) and 12
   # (float32) of 300 took up to 2-3 pivots more or fewer; with the event under a branch (_walk_body's _when:
   # XLA:CPU compiles it apart) 15 and 16 of 300 in blocks of 4 (2026-12-23). The other cases: 1 of 300 or none.
   assert np.mean(want.n_pivots[same] == got.n_pivots[same]) >= (0.9 if name == "hanging" else 0.99)

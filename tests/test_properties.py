@@ -87,7 +87,7 @@ def test_translation_1km_float32(setting, i):
 
 @pytest.mark.xfail(strict=True, reason="known defect: in float32, 1 km from the origin, this C3_1 margin "
                    "moves 2.5% (0.4624 -> 0.4510; float64 agrees to 1e-9); found by a random run, "
-                   "present since session 2 at least")
+                   "present since the engine's first version at least")
 def test_translation_1km_float32_known_case():
   com, vel, P, N = state("s4", 40)
   s = np.array([1000.0, -700.0, 0.0])

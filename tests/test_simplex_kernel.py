@@ -125,7 +125,7 @@ def test_kernel_step_cap_and_odd_batch(stances):
 def test_kernel_flywheel_rows(stances):
   # The flywheel's 7-row tableau of 4 contacts (9 x 83; the kernel's narrow one 9 x 73, padded to 16 x 128). Its
   # box vertices come in mirror pairs whose reduced costs tie exactly, so a rounding apart breaks such ties the
-  # other way: session 22's kernel, which pivoted the full tableau in an order of its own, took other walks on
+  # other way: the kernel of 2026-12-20, which pivoted the full tableau in an order of its own, took other walks on
   # about half of these LPs; simplex.solve_step's narrow pivot takes the loop's (interpret mode on the 2-core EPYC,
   # Triton on an H200).
   W, a, b0 = _stance_lps(stances, jnp.float64, flywheel=0.05, n=203)

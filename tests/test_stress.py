@@ -141,7 +141,7 @@ def test_chunks_bound_device_memory():
 
 def test_gradient_over_several_chunks_runs():
   # A gradient over 8 chunks, run in a subprocess with a time limit: with each chunk under jax.checkpoint
-  # (session 27) this run deadlocked on XLA:CPU (all threads waiting, no CPU used, for 20 minutes) where it
+  # (2026-12-21) this run deadlocked on XLA:CPU (all threads waiting, no CPU used, for 20 minutes) where it
   # takes about 2.5 s after a 50 s compilation; the checkpoint is gone, and this keeps it from coming back
   # unnoticed (the other gradient tests fit one chunk).
   cmd = [sys.executable, str(REPO / "scripts" / "memory.py"), "--sizes", "8192", "--chunk", "1024", "--dtypes",

@@ -124,7 +124,7 @@ class Settings(NamedTuple):
     qp: the ADMM solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
       ``eps`` 1e-3 suffices because the polish makes solutions exact where it
       succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5. ``polish_bound_tol``
-      1e-3 (session 16, ``scripts/polish_check.py`` on 128 mid-run lanes of the
+      1e-3 (2026-12-19, ``scripts/polish_check.py`` on 128 mid-run lanes of the
       H200 run's checkpoint, 40 steps): polished QPs 68% -> 97%, ADMM iterations
       per step 50 -> 13, QPs past the second stage's 50 iterations 33% -> 4%.
     qp_stages: ``(iterations, fraction of the batch)`` of :func:`~capjax.balance.qp.solve_qp_batch`.

@@ -1,5 +1,5 @@
 #!/bin/bash
-# The UNSOLVED rule's check on the device (docs/results.md, session 16): the standard controller on the
+# The UNSOLVED rule's check on the device (docs/results.md): the standard controller on the
 # first N states of out/states/initial_<SCENE>.npz with a cap of 10 and of 50 capped QP steps in a row,
 # each run limited to LIMIT seconds:   bash scripts/device/run_check.sh SCENE N LIMIT   (carry: .whl, the states)
 . scripts/device/setup.sh
