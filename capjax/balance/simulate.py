@@ -20,7 +20,7 @@ contacts hold exactly as long as the QP is feasible. A trial ends
   and the trials that stay capped step after step are the infeasible ones. A
   trial that went on would apply commands that violate the constraints (feet
   that pull on the ground). The default of 50 steps (50 ms) comes from
-  ``scripts/balance_unsolved_check.py`` (docs/results.md): with 10, 3 of 107
+  ``scripts/balance_unsolved_check.py`` (docs/paper_experiment_record.md): with 10, 3 of 107
   ``UNSOLVED`` ends of 256 flat trials and 2 of 13 on 4 contacts were QPs that
   Clarabel solves, and 4 of those 5 trials recover with 50; with 50, all 68
   ``UNSOLVED`` ends of the flat trials are infeasible QPs, and no trial whose
