@@ -35,6 +35,10 @@ def main(argv=None):
                  help="QP solvers to time on the same states, one after the other (the first is the baseline)")
   p.add_argument("--chunks", type=int, default=1, help="chunks of --steps timed after the first (compiling) one")
   p.add_argument("--workers", type=int, default=None)
+  p.add_argument("--states", type=Path, default=None,
+                 help="directory of initial_<scene>.npz to load instead of sampling (its first states)")
+  p.add_argument("--qp-threads", type=int, default=None,
+                 help="host threads of the active-set solver (default: every core)")
   p.add_argument("--pieces", action="store_true",
                  help="also time the pieces of one step (dynamics terms, QP build, one ADMM block, one polish)")
   p.add_argument("--sub-batches", type=int, nargs="*", default=[],
@@ -60,8 +64,12 @@ def main(argv=None):
   model = load_scene(args.scene)
   robot = ex.robot_for(model, args.scene)
   t0 = time.perf_counter()
-  states = sampling.sample_initial_states(args.scene, max(args.batches), seed=0, workers=args.workers)
-  print(f"sampled {states.qpos.shape[0]} states in {time.perf_counter() - t0:.1f} s", flush=True)
+  path = args.states / f"initial_{args.scene}.npz" if args.states else None
+  if path and path.exists():
+    states = sampling.take_states(sampling.load_initial_states(path), slice(0, max(args.batches)))
+  else:
+    states = sampling.sample_initial_states(args.scene, max(args.batches), seed=0, workers=args.workers)
+  print(f"{states.qpos.shape[0]} states ({path or 'sampled'}) in {time.perf_counter() - t0:.1f} s", flush=True)
   mx = mjx.put_model(model)
   q_dtype = dtype = jnp.float32 if args.float32 else jnp.float64
   plans = args.qp_stages or [sim.Settings().qp_stages]
@@ -72,7 +80,8 @@ def main(argv=None):
     v = jnp.asarray(states.qvel[:b], dtype)
     rates = {}
     for solver in args.qp_solvers:
-      settings = sim.Settings(chunk=args.steps, qp_stages=plans[0], qp_solver=solver)
+      settings = sim.Settings(chunk=args.steps, qp_stages=plans[0], qp_solver=solver,
+                              active_set=sim.Settings().active_set._replace(threads=args.qp_threads))
       advance = sim.make_advance(mx, robot, settings)
       trial = jax.jit(lambda q, v: sim.start(mx, template, robot, q, v, settings))(q, v)
       t0 = time.perf_counter()
