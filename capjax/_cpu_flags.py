@@ -26,6 +26,13 @@ one would replace the user's), and not at all with ``CAPJAX_CPU_FLAGS=0``.
 chunks of 64 states on the CPU where ``XLA_FLAGS`` asks for the option, else
 1,024. Set after JAX's CPU client started, the flag is not in force and the
 64-state chunks only run slower (the labels are the same).
+
+``configure_cpu(devices=n)`` also asks XLA for ``n`` CPU devices
+(``--xla_force_host_platform_device_count``, unless ``XLA_FLAGS`` already
+names a count), so that :func:`capjax.label_sharded` can give each core its
+own slice of a batch: the ``capjax`` command line asks for one per core. In a
+user's own process the one-line equivalent, before JAX runs anything, is
+``capjax.configure_cpu(devices=os.cpu_count())``.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from typing import Mapping, MutableMapping, Optional
 SMALL_LOOP_BYTES = 10_000_000
 _OPTION = "xla_cpu_small_while_loop_byte_threshold"
 _EXTRA = "--xla_backend_extra_options"
+_DEVICES = "--xla_force_host_platform_device_count"
 
 
 def threshold(flags: str) -> Optional[int]:
@@ -45,14 +53,22 @@ def threshold(flags: str) -> Optional[int]:
   return int(m.group(1)) if m else None
 
 
-def apply(environ: MutableMapping[str, str]) -> bool:
+def apply(environ: MutableMapping[str, str], devices: Optional[int] = None) -> bool:
   """Adds the option to ``environ["XLA_FLAGS"]`` unless it has extra options or ``CAPJAX_CPU_FLAGS=0``.
 
+  With ``devices``, also the CPU device count, unless ``XLA_FLAGS`` names one or ``CAPJAX_CPU_FLAGS=0``.
   Returns whether ``environ`` now sets a threshold of at least :data:`SMALL_LOOP_BYTES`.
   """
+  if devices is not None and int(devices) < 1:
+    raise ValueError(f"devices must be >= 1, got {devices}")
+  if environ.get("CAPJAX_CPU_FLAGS", "1") == "0":
+    return _sets(environ)
   flags = environ.get("XLA_FLAGS", "")
-  if environ.get("CAPJAX_CPU_FLAGS", "1") != "0" and _EXTRA not in flags:
-    environ["XLA_FLAGS"] = f"{flags} {_EXTRA}={_OPTION}={SMALL_LOOP_BYTES}".strip()
+  if _EXTRA not in flags:
+    flags = f"{flags} {_EXTRA}={_OPTION}={SMALL_LOOP_BYTES}"
+  if devices is not None and _DEVICES not in flags:
+    flags = f"{flags} {_DEVICES}={int(devices)}"
+  environ["XLA_FLAGS"] = flags.strip()
   return _sets(environ)
 
 
@@ -61,14 +77,16 @@ def _sets(environ: Mapping[str, str]) -> bool:
   return (threshold(environ.get("XLA_FLAGS", "")) or 0) >= SMALL_LOOP_BYTES
 
 
-def configure_cpu(environ: Optional[MutableMapping[str, str]] = None) -> bool:
+def configure_cpu(environ: Optional[MutableMapping[str, str]] = None, *, devices: Optional[int] = None) -> bool:
   """Asks XLA:CPU to compile the engine's loops as one function each (the module docstring says what else).
 
   Call it before JAX runs its first computation in the process: it edits
-  ``XLA_FLAGS`` (``os.environ`` by default), which JAX reads once. Returns
-  whether the flags now ask for the option.
+  ``XLA_FLAGS`` (``os.environ`` by default), which JAX reads once.
+  ``devices``: also ask for that many CPU devices (e.g. ``os.cpu_count()``, for
+  :func:`capjax.label_sharded`). Returns whether the flags now ask for the
+  small-loop option.
   """
-  return apply(os.environ if environ is None else environ)
+  return apply(os.environ if environ is None else environ, devices)
 
 
 def small_loops() -> bool:

@@ -1,11 +1,13 @@
-"""A tiny progress bar for long command-line runs (no dependency).
+"""A tiny progress display for long command-line runs (no dependency).
 
-It redraws one ``\\r`` line on a stream (stderr by default)::
+On a terminal it redraws one ``\\r`` line on a stream (stderr by default)::
 
   label   30000/100000  30.0%  12.3k states/s  ETA 0:00:05
 
-and is silent when the stream is not a terminal (logs, pipes, pytest), unless
-forced, so that redirected output stays clean.
+Where the stream is not a terminal (a log file, a CI job, a notebook cell) it
+writes the same text as whole lines instead, at most one every
+``line_interval`` seconds and the last one always, so that a redirected run
+still says how far it is without filling its log with redraws.
 """
 
 from __future__ import annotations
@@ -44,24 +46,28 @@ class Progress:
     unit: the name of a unit, for the rate.
     stream: where to draw; ``sys.stderr`` when ``None`` (looked up at
       construction, so pytest's capture is honoured).
-    enabled: ``None`` (default): draw only if ``stream`` is a TTY; ``True``:
-      draw anyway (forced); ``False``: never draw.
-    min_interval: redraw at most this often [s] (the final state is always
-      drawn), so that fast loops do not spend their time printing.
+    enabled: ``None`` (default): the redrawn bar if ``stream`` is a TTY,
+      else whole lines; ``True``: the bar anyway (forced); ``False``: nothing.
+    min_interval: redraw the bar at most this often [s] (the final state is
+      always drawn), so that fast loops do not spend their time printing.
+    line_interval: without a TTY, write a line at most this often [s] (the
+      final state is always written).
     clock: the time source (for tests).
   """
 
   def __init__(self, total: int, desc: str = "", *, unit: str = "it", stream: Optional[TextIO] = None,
-               enabled: Optional[bool] = None, min_interval: float = 0.1, clock=time.perf_counter):
+               enabled: Optional[bool] = None, min_interval: float = 0.1, line_interval: float = 1.0,
+               clock=time.perf_counter):
     if total < 1:
       raise ValueError(f"total must be >= 1, got {total}")
     self.total, self.desc, self.unit = int(total), desc, unit
     self.stream = sys.stderr if stream is None else stream
-    if enabled is None:
-      isatty = getattr(self.stream, "isatty", None)
-      enabled = bool(isatty and isatty())
-    self.enabled = enabled
-    self.min_interval, self.clock = min_interval, clock
+    isatty = getattr(self.stream, "isatty", None)
+    #: whole lines instead of a redrawn bar (``enabled=None`` on a stream that is no terminal)
+    self.lines = enabled is None and not (isatty and isatty())
+    self.enabled = True if enabled is None else enabled
+    self.min_interval = line_interval if self.lines else min_interval
+    self.clock = clock
     self.done = 0
     self._start = clock()
     self._first = None  # (time, done) of the first update
@@ -106,13 +112,21 @@ class Progress:
     if not self.enabled:
       return
     text = self.line()
+    if self.lines:
+      self.stream.write(text + "\n")
+      self.stream.flush()
+      self._drawn = self.done
+      return
     self.stream.write("\r" + text.ljust(self._width))
     self.stream.flush()
     self._width, self._drawn = len(text), self.done
 
   def close(self) -> None:
     """Draws the final state and ends the line."""
-    if self.enabled and self._width:
+    if self.enabled and self.lines:
+      if self._drawn != self.done:
+        self._draw()
+    elif self.enabled and self._width:
       if self._drawn != self.done:
         self._draw()
       self.stream.write("\n")

@@ -44,6 +44,7 @@ from capjax import configure_cpu, scenarios
 from capjax._progress import Progress
 from capjax import baselines
 from capjax.batching import capturability_chunked, map_chunked
+from capjax.sharding import label_sharded
 from capjax.types import CentroidalState, Contacts, Result, Status
 
 GRAVITY = (0.0, 0.0, -9.81)
@@ -189,8 +190,9 @@ def use_compile_cache(directory) -> Optional[Path]:
 def main(argv: Optional[Sequence[str]] = None) -> int:
   """Runs the ``capjax`` command line on ``argv`` and returns the exit code."""
   argv = sys.argv[1:] if argv is None else list(argv)
-  # A program of its own, so the process-wide XLA:CPU option is its to set (before JAX runs anything).
-  configure_cpu()
+  # A program of its own, so the process-wide XLA:CPU options are its to set (before JAX runs anything):
+  # the small-loop option, and one CPU device per core, over which label_arrays spreads a batch.
+  configure_cpu(devices=os.cpu_count() or 1)
   parser = build_parser()
   args = parser.parse_args(argv)
   args.argv = argv  # recorded in the outputs
@@ -294,9 +296,32 @@ def label_arrays(inputs: dict, batch: int, progress: Optional[Progress] = None,
 
   contacts = Contacts(points=inputs["points"], normals=inputs["normals"], mu=inputs["mu"], mask=inputs["mask"],
                       tangents=inputs.get("tangents"))
-  res = capturability_chunked(inputs["com"], inputs["com_vel"], contacts, inputs["mass"], GRAVITY, chunk_size=batch,
-                              progress=progress or False, on_chunk=record)
+  devices = jax.local_device_count()
+  if devices == 1:
+    res = capturability_chunked(inputs["com"], inputs["com_vel"], contacts, inputs["mass"], GRAVITY,
+                                chunk_size=batch, progress=progress or False, on_chunk=record)
+  else:
+    # Every device (one per CPU core: main() asks for them) judges its slice of each batch; the labels are
+    # bitwise those of one device (capjax.label_sharded).
+    res = label_sharded(inputs["com"], inputs["com_vel"], contacts, inputs["mass"], GRAVITY,
+                        chunk_size=max(1, batch // devices), progress=_Timed(progress, record))
   return _to_numpy(res)
+
+
+class _Timed:
+  """A progress sink for :func:`label_arrays`' sharded path: times each call (``record(start, n, seconds)``)
+  and passes the count on to ``progress`` (or nothing)."""
+
+  def __init__(self, progress: Optional[Progress], record: Callable[[int, int, float], None]):
+    self.progress, self.record = progress, record
+    self.done, self.t = 0, time.perf_counter()
+
+  def update(self, n: int) -> None:
+    now = time.perf_counter()
+    self.record(self.done, n, now - self.t)
+    self.done, self.t = self.done + n, now
+    if self.progress is not None:
+      self.progress.update(n)
 
 
 #: The baseline columns of labels.npz and what they hold.
@@ -496,6 +521,7 @@ def _label_random(args: argparse.Namespace) -> int:
       "seed": args.seed,
       "dtype": args.dtype,
       "batch": args.batch,
+      "devices": jax.local_device_count(),
       "gravity": list(GRAVITY),
       "generator": "capjax.scenarios.random_multi_contact(jax.random.PRNGKey(seed), n, n_contacts, coplanar, mu)",
   }

@@ -160,10 +160,23 @@ def test_progress_line_and_tty_rule():
     assert "ETA 0:00:01" in bar.line()
   text = out.getvalue()
   assert text.startswith("\r") and text.endswith("\n")
-  silent = io.StringIO()  # StringIO is no TTY: nothing is drawn unless forced
-  with Progress(3, stream=silent) as bar:
+  never = io.StringIO()
+  with Progress(3, stream=never, enabled=False) as bar:
     bar.update(3)
-  assert silent.getvalue() == ""
+  assert never.getvalue() == ""
+
+
+def test_progress_without_a_terminal_writes_lines():
+  t = [0.0]
+  log = io.StringIO()  # StringIO is no TTY: whole lines, at most one per line_interval, and the last
+  with Progress(100, "label", unit="states", stream=log, line_interval=1.0, clock=lambda: t[0]) as bar:
+    for step in range(10):
+      t[0] = 0.5 * (step + 1)
+      bar.update(10)
+  lines = log.getvalue().splitlines()
+  assert "\r" not in log.getvalue() and log.getvalue().endswith("\n")
+  assert lines[0].startswith("label  10/100") and lines[-1].startswith("label 100/100") and "in 0:00:05" in lines[-1]
+  assert len(lines) == 6  # t = 0.5 (the first), 1.5, 2.5, 3.5, 4.5 and the last, 5.0
 
 
 def test_label_without_arguments_is_the_humanoid_job():

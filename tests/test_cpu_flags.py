@@ -36,6 +36,23 @@ def test_apply(environ, flags, on):
   assert env.get("XLA_FLAGS") == flags
 
 
+DEVICES = "--xla_force_host_platform_device_count"
+
+
+@pytest.mark.parametrize("environ, flags", [
+    ({}, f"{OPTION} {DEVICES}=4"),
+    # A count the user set is theirs.
+    ({"XLA_FLAGS": f"{DEVICES}=2"}, f"{DEVICES}=2 {OPTION}"),
+    ({"CAPJAX_CPU_FLAGS": "0"}, None),
+])
+def test_configure_cpu_asks_for_cpu_devices(environ, flags):
+  env = dict(environ)
+  _cpu_flags.configure_cpu(env, devices=4)
+  assert env.get("XLA_FLAGS") == flags
+  with pytest.raises(ValueError, match="devices"):
+    _cpu_flags.configure_cpu({}, devices=0)
+
+
 _CHILD = """
 import json, sys
 import jax
