@@ -20,7 +20,7 @@ contacts hold exactly as long as the QP is feasible. A trial ends
   and the trials that stay capped step after step are the infeasible ones. A
   trial that went on would apply commands that violate the constraints (feet
   that pull on the ground). The default of 50 steps (50 ms) comes from
-  ``scripts/balance_unsolved_check.py`` (docs/paper_experiment_record.md): with 10, 3 of 107
+  a probe of ADMM's capped QPs against Clarabel (docs/paper_experiment_record.md): with 10, 3 of 107
   ``UNSOLVED`` ends of 256 flat trials and 2 of 13 on 4 contacts were QPs that
   Clarabel solves, and 4 of those 5 trials recover with 50; with 50, all 68
   ``UNSOLVED`` ends of the flat trials are infeasible QPs, and no trial whose
@@ -124,7 +124,7 @@ class Settings(NamedTuple):
     qp: the ADMM solver's :class:`~capjax.balance.qp.QPSettings` (its ``max_steps`` unused: see ``qp_stages``).
       ``eps`` 1e-3 suffices because the polish makes solutions exact where it
       succeeds; where it fails, ADMM goes on to 1e-4 and 1e-5. ``polish_bound_tol``
-      1e-3 (2026-12-19, ``scripts/polish_check.py`` on 128 mid-run lanes of the
+      1e-3 (2026-12-19, a probe at ``661822c`` on 128 mid-run lanes of the
       H200 run's checkpoint, 40 steps): polished QPs 68% -> 97%, ADMM iterations
       per step 50 -> 13, QPs past the second stage's 50 iterations 33% -> 4%.
     qp_stages: ``(iterations, fraction of the batch)`` of :func:`~capjax.balance.qp.solve_qp_batch`.
@@ -355,7 +355,7 @@ def checkpoint_trials(f, template_fn) -> Tuple[Trial, np.ndarray, np.ndarray]:
   ``template_fn(B)`` starts ``B`` trials with the run's settings; only its
   structure is used (nothing runs). ``lane_state`` is each lane's state index
   (-1: empty), ``lane_variant`` its controller. Its settings need not be the
-  run's: ``scripts/polish_check.py`` advances a run's lanes with other ones.
+  run's: a probe can advance a run's lanes with other settings.
   """
   lane_state, lane_variant = f["lane_state"], f["lane_variant"]
   treedef = jax.tree_util.tree_structure(jax.eval_shape(lambda: template_fn(lane_state.size)))

@@ -1,16 +1,14 @@
 #!/bin/bash
 # Issue 7's GPU measurements in one device call (carry: .whl):
-#   bash scripts/device/run_gpu_bench.sh LIMIT_LP LIMIT_ENGINE LIMIT_F32 [LIMIT_MEM]
-# 1. bench_lp_kernel.py: one LP per state, the XLA loop against the Pallas kernel (LIMIT_LP seconds);
-# 2. gpu_quick.py: the engine on 1e6 tiled 2-contact states, default compaction (LIMIT_ENGINE seconds);
-# 3. check_float32.py: float32 against float64 labels on 1e6 distinct states per setting (LIMIT_F32 seconds);
-# 4. memory.py --run: XLA's buffer assignment and the device's peak memory at 2**20 states (LIMIT_MEM seconds,
+#   bash scripts/device/run_gpu_bench.sh LIMIT_ENGINE LIMIT_F32 [LIMIT_MEM]
+# 1. gpu_quick.py: the engine on 1e6 tiled 2-contact states, default compaction (LIMIT_ENGINE seconds);
+# 2. check_float32.py: float32 against float64 labels on 1e6 distinct states per setting (LIMIT_F32 seconds);
+# 3. memory.py --run: XLA's buffer assignment and the device's peak memory at 2**20 states (LIMIT_MEM seconds,
 #    skipped when not given).
 # Logs go to $OUT.
 . scripts/device/setup.sh
 run() { lim=$1 log=$2; shift 2; timeout "$lim" python "$@" 2>&1 | grep -v "warp\|libtpu" | tee "$OUT/$log"; }
-run "$1" bench_lp_kernel.txt scripts/bench_lp_kernel.py --sizes 1000000 4000000 --blocks 2 4 8 --warps 1 --min-time 0.5
-run "$2" gpu_quick.txt scripts/gpu_quick.py 1000000
-run "$3" check_float32.txt scripts/check_float32.py --n 1000000
-[ -n "$4" ] && run "$4" memory.txt scripts/memory.py --sizes 1048576 --dtypes float32 float64 --run
+run "$1" gpu_quick.txt scripts/gpu_quick.py 1000000
+run "$2" check_float32.txt scripts/check_float32.py --n 1000000
+[ -n "$3" ] && run "$3" memory.txt scripts/memory.py --sizes 1048576 --dtypes float32 float64 --run
 exit 0
