@@ -269,7 +269,7 @@ def main(argv=None) -> int:
         else "## MJX rollout labelling\n\nNot run (`--mjx-batches` given no sizes).\n"
   has_plot = plot(core["rows"], args.figure)
   fig_rel = args.figure.resolve().relative_to(args.out.resolve().parent) if has_plot else None
-  head = ["# capjax benchmarks", "",
+  head = ["## The full run of scripts/bench.py", "",
           f"Produced by `{command}` ({time.perf_counter() - t0:.0f} s) on: {machine()}.", "",
           "Sections: the core engine and the baselines (with the float64 reference), one LP against general LP "
           "solvers, MJX rollout labelling, the throughput-vs-batch plot. Rerun the command to refresh them; "
@@ -280,7 +280,7 @@ def main(argv=None) -> int:
   old = args.out.read_text() if args.out.exists() else ""
   rest = old[old.index(bench_core.OTHER_SECTIONS):] if bench_core.OTHER_SECTIONS in old else ""
   args.out.parent.mkdir(parents=True, exist_ok=True)
-  args.out.write_text(text + ("\n" + rest if rest else ""))
+  args.out.write_text(bench_core.kept_head(old) + text + ("\n" + rest if rest else ""))
   log(f"wrote {args.out}" + (f" and {args.figure}" if has_plot else ""))
   return 0
 

@@ -383,6 +383,13 @@ def parse_args(argv=None):
 
 #: The line after which ``docs/benchmarks.md`` holds sections of other scripts, kept on a rerun.
 OTHER_SECTIONS = "<!-- other benchmarks: kept by scripts/bench_core.py -->"
+#: The line that ends ``docs/benchmarks.md``'s opening table of current numbers (written by hand), kept on a rerun.
+HEAD_END = "<!-- end of the current numbers: kept by scripts/bench.py and scripts/bench_core.py -->"
+
+
+def kept_head(old: str) -> str:
+  """The hand-written opening of ``old`` up to :data:`HEAD_END` (empty where there is none)."""
+  return old[:old.index(HEAD_END) + len(HEAD_END)] + "\n\n" if HEAD_END in old else ""
 
 
 def main(argv=None) -> int:
@@ -435,7 +442,7 @@ def main(argv=None) -> int:
   # line in the same file; a rerun replaces only what comes before it.
   old = args.out.read_text() if args.out.exists() else ""
   rest = old[old.index(OTHER_SECTIONS):] if OTHER_SECTIONS in old else ""
-  args.out.write_text(text + ("\n" + rest if rest else ""))
+  args.out.write_text(kept_head(old) + text + ("\n" + rest if rest else ""))
   if args.json:
     args.json.write_text(json.dumps(dict(rows=rows, infos=infos, refs=refs, command=command), indent=1))
   print(text)
