@@ -6,14 +6,17 @@ from capjax.baselines import (capture_point, capture_point_margin, convex_hull, 
                               static_equilibrium_robustness, support_polygon)
 from capjax.batching import capturability_chunked
 from capjax.capturability import capturability
+from capjax.execution import Execution
 from capjax.cones import concat_contacts, generators, rectangle_contacts, wrench_matrix
 from capjax.sharding import label_sharded
+from capjax.speed_margin import speed_margin
 from capjax.types import (CentroidalState, Config, Contacts, Polygon, PolygonStatus, Result, Status,
                           make_contacts)
 
 __all__ = [
     "capturability",
     "capturability_chunked",
+    "speed_margin",
     "label_sharded",
     "configure_cpu",
     "scenarios",
@@ -29,6 +32,7 @@ __all__ = [
     "PolygonStatus",
     "CentroidalState",
     "Config",
+    "Execution",
     "Contacts",
     "Result",
     "Status",

@@ -18,6 +18,7 @@ import numpy as np
 
 from capjax._progress import Progress
 from capjax.capturability import capturability
+from capjax.execution import Execution
 from capjax.types import CentroidalState, Config, Contacts, Result
 
 
@@ -74,12 +75,13 @@ def map_chunked(fn: Callable[..., dict], arrays: dict, *, chunk_size: int, progr
 
 def capturability_chunked(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None,
                           gravity=(0.0, 0.0, -9.81), *, chunk_size: int = 100_000, config: Config = Config(),
+                          execution: Execution = Execution(),
                           progress: bool | Progress = False,
                           on_chunk: Optional[Callable[[int, int, float], None]] = None) -> Result:
   """:func:`capjax.capturability` over a flat batch ``(N, ...)`` of host arrays, chunk by chunk.
 
   Args:
-    com, com_vel, contacts, mass, gravity, config: as for
+    com, com_vel, contacts, mass, gravity, config, execution: as for
       :func:`capjax.capturability`, with one leading batch dim ``N`` (or a
       :class:`CentroidalState`); ``gravity`` is ``(3,)``.
     chunk_size: states per device call.
@@ -105,7 +107,7 @@ def capturability_chunked(com, com_vel=None, contacts: Optional[Contacts] = None
 
   def judge(com, com_vel, points, normals, mu, mask, tangents=None, mass=None):
     c = Contacts(points=points, normals=normals, mu=mu, mask=mask, tangents=tangents)
-    return vars(capturability(com, com_vel, c, mass, gravity, config=config))
+    return vars(capturability(com, com_vel, c, mass, gravity, config=config, execution=execution))
 
   bar = Progress(n, "capturability", unit="states") if progress is True else progress
   try:

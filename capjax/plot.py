@@ -773,7 +773,7 @@ _TREE = (
     ("noS", "S is empty", "C3", (Status.NO_STATIC_REGION,)),
     ("unb", "ddalpha_min = -inf: stops at once", "walk", (Status.UNBOUNDED_DECELERATION,)),
 )
-_OFF_TREE = (Status.ZERO_VELOCITY, Status.MAX_ITERATIONS, Status.INVALID_INPUT)
+_OFF_TREE = (Status.ZERO_VELOCITY, Status.MAX_ITERATIONS, Status.INVALID_INPUT, Status.NO_CONTACT)
 _CAPTURABLE = (Status.C3_1, Status.C3_2_1, Status.C3_3_CAPTURABLE, Status.UNBOUNDED_DECELERATION)
 _UNKNOWN = (Status.C3_3, Status.MAX_ITERATIONS)
 

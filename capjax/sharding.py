@@ -11,7 +11,7 @@ device (rounded up to whole engine chunks), so device memory stays bounded
 however large the batch is.
 
 **Why the split follows the engine's chunks.** The engine judges a flat batch
-in one solve (at most ``config.chunk(dtype, K)`` states: 1,024 on CPU, up to
+in one solve (at most ``execution.chunk(dtype, K)`` states: 1,024 on CPU, up to
 2**20 on accelerators) or in a ``lax.map`` over chunks of that size, and XLA compiles
 each solve for its shape: the same state judged in a 75-state and in a
 256-state solve, or in a chunk solved inside and outside the loop, rounds
@@ -23,7 +23,7 @@ on one device. The results are then bitwise identical to
 ``capturability(..., config=config)`` on the same backend. The price: a
 device gets at least two chunks, padding where the batch has fewer, so a
 batch spreads over the devices only from ``2 x devices`` chunks on; lower
-``Config.chunk_size`` to spread smaller batches (and pass the same config to
+``Execution.chunk_size`` to spread smaller batches (and pass the same one to
 the one-device call to compare).
 
 :func:`label_rollout_sharded` does the same for
@@ -51,6 +51,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from capjax._progress import Progress
 from capjax.batching import map_chunked
 from capjax.capturability import _checked, capturability
+from capjax.execution import Execution
 from capjax.types import CentroidalState, Config, Contacts, Result
 
 
@@ -91,7 +92,7 @@ def map_sharded(fn: Callable, batch, shared=None, *, engine_chunk: int, mesh: Op
 
   ``fn`` is a per-state map that judges its batch in one solve or in chunks of
   ``engine_chunk`` states (as :func:`capjax.capturability` does with
-  ``config.chunk(dtype, K)``); every device gets whole chunks of the one-device grid,
+  ``execution.chunk(dtype, K)``); every device gets whole chunks of the one-device grid,
   at least two, so the outputs equal one-device ``fn(batch, shared)`` bitwise
   (see the module docstring).
 
@@ -161,33 +162,34 @@ def map_sharded(fn: Callable, batch, shared=None, *, engine_chunk: int, mesh: Op
   return jax.tree_util.tree_unflatten(out_tree[0], [out[str(i)] for i in range(len(out))])
 
 
-def _judge(batch: dict, gravity, config: Config) -> Result:
+def _judge(batch: dict, gravity, config: Config, execution: Execution) -> Result:
   # gravity: one (3,) vector for every state (shared), or per state in the batch.
   gravity = batch["gravity"] if gravity is None else gravity
-  return capturability(batch["com"], batch["com_vel"], batch["contacts"], batch.get("mass"), gravity, config=config)
+  return capturability(batch["com"], batch["com_vel"], batch["contacts"], batch.get("mass"), gravity, config=config,
+                       execution=execution)
 
 
 def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None, gravity=(0.0, 0.0, -9.81), *,
                   mesh: Optional[Mesh] = None, chunk_size: Optional[int] = None, config: Config = Config(),
-                  progress: bool | Progress = False) -> Result:
+                  execution: Execution = Execution(), progress: bool | Progress = False) -> Result:
   """:func:`capjax.capturability` on the devices of a mesh, chunk by chunk.
 
   Args:
-    com, com_vel, contacts, mass, gravity, config: as for
+    com, com_vel, contacts, mass, gravity, config, execution: as for
       :func:`capjax.capturability` (``com`` may be a :class:`CentroidalState`),
       with any leading batch dims ``...`` that broadcast; the same checks
       raise the same errors.
     mesh: a one-axis ``jax.sharding.Mesh`` of this process's devices (default:
       all of them, :func:`default_mesh`).
     chunk_size: states per device per call, rounded up to whole engine chunks
-      (``config.chunk(dtype, K)``), two at least; bounds device memory. Default: the
+      (``execution.chunk(dtype, K)``), two at least; bounds device memory. Default: the
       whole batch in one call.
     progress: ``True`` (a bar on stderr when it is a terminal) or a
       :class:`capjax._progress.Progress` to advance.
 
   Returns:
     A :class:`Result` of NumPy arrays with leading dims ``...``, bitwise equal
-    to ``capturability(..., config=config)`` on the same backend. Each device
+    to ``capturability(..., config=config, execution=execution)`` on the same backend. Each device
     gets whole engine chunks, two at least, so a batch of one chunk runs on
     one device and one of fewer than ``2 x devices`` chunks leaves some idle
     (see the module docstring). A host loop: not for use under ``jax.jit``.
@@ -199,7 +201,9 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
               contacts=None if contacts is None else jax.tree_util.tree_map(np.asarray, contacts))
   # capturability's own checks (shapes, dtypes, the host arrays' values) and batch shape,
   # without tracing the engine (as jax.eval_shape of capturability would, once more).
-  _, batch, dtype = _checked(args["com"], args["com_vel"], args["contacts"], args["mass"], args["gravity"], config)
+  config, execution = config.split(execution)
+  _, batch, dtype = _checked(args["com"], args["com_vel"], args["contacts"], args["mass"], args["gravity"], config,
+                             execution)
   n = math.prod(batch)
   # Broadcast views; reshape copies only an input broadcast along some of several batch dims.
   flat = lambda x, tail: np.broadcast_to(x, batch + tail).reshape((n,) + tail)
@@ -216,8 +220,9 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   gravity = args["gravity"]
   if gravity.ndim > 1:
     flat_batch["gravity"], gravity = flat(gravity, (3,)), None
-  res = map_sharded(_judge, flat_batch, gravity, engine_chunk=config.chunk(dtype, k), mesh=mesh,
-                    chunk_size=chunk_size, progress=progress, label="capturability", config=config)
+  res = map_sharded(_judge, flat_batch, gravity, engine_chunk=execution.chunk(dtype, k, flywheel=config.flywheel),
+                    mesh=mesh, chunk_size=chunk_size, progress=progress, label="capturability", config=config,
+                    execution=execution)
   return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
 
 
@@ -228,6 +233,7 @@ def _baseline_margins(state: CentroidalState, shared=None) -> dict:
 
 def label_rollout_sharded(traj, *, mesh: Optional[Mesh] = None, chunk_size: Optional[int] = None,
                           progress: bool | Progress = False, baselines: str = "all", config: Config = Config(),
+                          execution: Execution = Execution(),
                           result: Optional[Result] = None, cp_margin: Optional[dict] = None, **label_kwargs):
   """:func:`capjax.mjx.rollout.label_rollout` with the engine and the baselines sharded over a mesh.
 
@@ -246,6 +252,7 @@ def label_rollout_sharded(traj, *, mesh: Optional[Mesh] = None, chunk_size: Opti
       counts recorded states).
     baselines, config, result, cp_margin, label_kwargs: as for ``label_rollout``
       (a given ``result`` or ``cp_margin`` is not computed again).
+    execution: the engine's, as for :func:`label_sharded`.
 
   Returns:
     The :class:`capjax.mjx.rollout.Labels` of ``label_rollout(traj, ...)``,
@@ -257,14 +264,14 @@ def label_rollout_sharded(traj, *, mesh: Optional[Mesh] = None, chunk_size: Opti
   n, t = traj.slide.shape
   shard = dict(mesh=mesh, chunk_size=chunk_size, progress=progress)
   if result is None:
-    result = label_sharded(traj.state, config=config, **shard)
+    result = label_sharded(traj.state, config=config, execution=execution, **shard)
   if cp_margin is None and baselines != "none":
     records = slice(None) if baselines == "all" else slice(0, 1)
     first = jax.tree_util.tree_map(lambda x: np.asarray(x)[:, records], traj.state)
     r = first.com.shape[1]
     flat = jax.tree_util.tree_map(lambda x: x.reshape((n * r,) + x.shape[2:]), first)
     # The baselines' support polygon chunks like the engine, with the default Config.
-    m = map_sharded(_baseline_margins, flat, engine_chunk=Config().chunk(), label="baselines", **shard)
+    m = map_sharded(_baseline_margins, flat, engine_chunk=Execution().chunk(), label="baselines", **shard)
     cp_margin = {}
     for region, v in m.items():
       # label_rollout's layout: nan where not computed (all records but 0 with "push").

@@ -55,7 +55,7 @@ class Layout(NamedTuple):
 
   n_lam: int
   n_rows: int = N_ROWS
-  # Columns of a loop kernel's narrow tableau (capjax/_kernel_loop.py; 0: the
+  # Columns of a loop kernel's narrow tableau (capjax/_loop.py; 0: the
   # full tableau). It holds only the lam columns, padded with zeros to `width`
   # (a power of two: Triton takes no other shapes), and LP.rhs0 / LP.rhs1 hold
   # B^-1 b0 and B^-1 b1 beside it. The loops need no other column: t never
@@ -134,8 +134,8 @@ def narrow(lp: LP, layout: Layout, width: int = 0) -> LP:
   Else the form of ``init(..., width=width)``: ``T`` padded with zero columns
   to ``width`` and one dead (0) basis entry per cost row. The engine's kernels
   start from ``init(..., width=...)``, which builds that LP directly; this is
-  its definition (tests compare the two), and the start of
-  :func:`capjax.simplex_kernel.solve`.
+  its definition (tests compare the two), and the start of the engine's
+  loop kernels.
   """
   T = lp.T
   out = lp._replace(T=T[..., :layout.n_lam], rhs0=T[..., layout.col_rhs0], rhs1=T[..., layout.col_rhs1])
@@ -479,7 +479,7 @@ def dual_choice(lp: LP, layout: Layout, theta, bland, tol, branch=None) -> Choic
 
   ``branch``: ``branch(pred, fn, default, *ops)``, how the ratio test (which
   only a violated row needs) is skipped where no row is violated, as
-  :func:`capjax._kernel_loop.when` does in a loop kernel; ``None``: always run.
+  :func:`capjax._loop.when` does in a loop kernel; ``None``: always run.
   """
   T = lp.T
   pad = layout.padded
@@ -588,7 +588,7 @@ _RUNNING = -1  # solve()'s status while it pivots
 
 
 class SolveState(NamedTuple):
-  """The carry of :func:`solve`'s loop (one LP; batched by vmap, as in :func:`capjax.simplex_kernel.solve`).
+  """The carry of :func:`solve`'s loop (one LP; batched by vmap).
 
   Attributes:
     lp: the simplex state, full or narrow (``Layout.width``).
@@ -642,7 +642,7 @@ def solve(lp: LP, layout: Layout, tol, max_steps: int, bland_after: int) -> Solu
 
   The non-parametric use of the tableau (the baselines' LPs): ``lp`` comes from
   :func:`init` with ``b1 = 0``. A loop of :func:`solve_step`. Vmap it for a
-  batch (or :func:`capjax.simplex_kernel.solve`, the same loop as one kernel).
+  batch.
   """
   c = jax.lax.while_loop(lambda c: solve_live(c, max_steps),
                          lambda c: solve_step(c, layout, tol, bland_after), solve_start(lp))

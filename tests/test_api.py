@@ -101,7 +101,7 @@ def test_invalid_input_gets_a_status(testdata):
   mask[4] = False
   res = capjax.capturability(com, vel, capjax.make_contacts(ct.points, ct.normals, mu, mask))
   st = np.asarray(res.status)
-  assert list(st[1:5]) == [Status.INVALID_INPUT] * 4
+  assert list(st[1:5]) == [Status.INVALID_INPUT] * 3 + [Status.NO_CONTACT]  # mask[4]: airborne
   assert not np.any(np.asarray(res.capturable)[1:5])
   for f in jax.tree_util.tree_leaves(res):
     assert np.all(np.isfinite(np.asarray(f)))

@@ -1,4 +1,4 @@
-"""capjax/_kernel_loop.py: the engine's loops as Pallas kernels (``Config.kernel_block``) against its XLA loops.
+"""capjax/_loop.py: the engine's loops as Pallas kernels (``Execution.kernel_block``) against its XLA loops.
 
 Off a GPU the kernels run in Pallas's interpret mode (the same kernel evaluated
 by XLA), so these tests check the kernel path's semantics (padding, one-hot
@@ -15,12 +15,11 @@ import numpy as np
 import pytest
 
 import capjax
-from capjax import Status, _kernel_loop, scenarios
-from capjax.capturability import _masked_step, _masked_while
+from capjax import Status, _loop, scenarios
 
 from test_gradients import _hanging, _pushed_towards_support
 
-XLA = capjax.Config(kernel_block=0)
+XLA = capjax.Execution(kernel_block=0)
 
 
 def _toy_loop(x, flag, block):
@@ -39,9 +38,8 @@ def _toy_loop(x, flag, block):
   running = lambda c: ~c.flag | (c.n_iter < 3) | (jnp.sum(jnp.abs(c.x), axis=(1, 2)) >= 2.0)
   c = C(x=x, flag=flag, n_iter=jnp.zeros(x.shape[0], jnp.int32))
   bound = (2.0 + jnp.arange(x.shape[0], dtype=x.dtype) % 3,)
-  if block:
-    return _kernel_loop.masked_while(*_masked_step(body, running, 40, masked=False), c, bound, block=block)
-  return _masked_while(body, c, running, 40, bound)
+  live = lambda c: running(c) & (c.n_iter < 40)
+  return _loop.masked_while(live, body, c, bound, block=block)
 
 
 @pytest.mark.parametrize("block", [1, 4, 8])
@@ -64,9 +62,9 @@ def test_when_branches_once_per_batch():
   want = jax.vmap(fn)(x, y)
   # Unbatched: a cond.
   for p, f in ((True, fn), (False, default)):
-    for a, b in zip(_kernel_loop.when(jnp.asarray(p), fn, default, x[1], y[1]), f(x[1], y[1])):
+    for a, b in zip(_loop.when(jnp.asarray(p), fn, default, x[1], y[1]), f(x[1], y[1])):
       np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-  vm = jax.jit(jax.vmap(lambda p, x, y: _kernel_loop.when(p, fn, default, x, y)))
+  vm = jax.jit(jax.vmap(lambda p, x, y: _loop.when(p, fn, default, x, y)))
   # Vmapped: fn for the whole batch if any state needs it, else default; y unbatched is broadcast.
   got = vm(jnp.array([False, True, False, False]), x, y)
   for a, b in zip(got, want):
@@ -74,10 +72,10 @@ def test_when_branches_once_per_batch():
   got = vm(jnp.zeros(4, bool), x, y)
   np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(x))
   np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(y))
-  unb = jax.vmap(lambda p, x: _kernel_loop.when(p, fn, None, x, y[0]))(jnp.zeros(4, bool), x)
+  unb = jax.vmap(lambda p, x: _loop.when(p, fn, None, x, y[0]))(jnp.zeros(4, bool), x)
   assert all(not np.any(np.asarray(a)) for a in unb)  # default None: zeros
   # One branch for the batch, not both branches selected lane by lane.
-  text = str(jax.make_jaxpr(jax.vmap(lambda p, x, y: _kernel_loop.when(p, fn, default, x, y)))(
+  text = str(jax.make_jaxpr(jax.vmap(lambda p, x, y: _loop.when(p, fn, default, x, y)))(
       jnp.zeros(4, bool), x, y))
   assert "cond[" in text and "select_n" not in text
 
@@ -95,10 +93,10 @@ def cases():
   return _cases()
 
 
-def _run(state, dtype, config):
+def _run(state, dtype, execution, config=capjax.Config()):
   cast = lambda x: jnp.asarray(x, dtype) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x
   state = jax.tree_util.tree_map(cast, state)
-  return jax.tree_util.tree_map(np.asarray, capjax.capturability(state, config=config))
+  return jax.tree_util.tree_map(np.asarray, capjax.capturability(state, config=config, execution=execution))
 
 
 # Blocks of 1 (a GPU's default) and of 4.
@@ -114,7 +112,7 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
     com[10:15] = np.nan
     state = dataclasses.replace(state, com=jnp.asarray(com), com_vel=jnp.asarray(vel))
   want = _run(state, dtype, XLA)
-  got = _run(state, dtype, capjax.Config(kernel_block=block))
+  got = _run(state, dtype, capjax.Execution(kernel_block=block))
   same = want.status == got.status
   # The kernels read by one-hot sums (exact) but XLA compiles their arithmetic apart: ties may break the
   # other way after a rounding, so a few states may take another path (another status, or other pivot
@@ -140,11 +138,11 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
 def test_kernel_gradients_equal_the_xla_loops(cases):
   state = jax.tree_util.tree_map(lambda x: x[:64], cases["pushed"])
 
-  def grad(config):
-    f = lambda com, vel: jnp.sum(capjax.capturability(com, vel, state.contacts, state.mass, config=config).margin)
+  def grad(ex):
+    f = lambda com, vel: jnp.sum(capjax.capturability(com, vel, state.contacts, state.mass, execution=ex).margin)
     return jax.grad(f, argnums=(0, 1))(state.com, state.com_vel)
 
-  for a, b in zip(grad(XLA), grad(capjax.Config(kernel_block=2))):
+  for a, b in zip(grad(XLA), grad(capjax.Execution(kernel_block=2))):
     assert np.any(np.asarray(a) != 0)
     np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-9, atol=1e-12)
 
@@ -152,9 +150,9 @@ def test_kernel_gradients_equal_the_xla_loops(cases):
 def test_flywheel_states_use_xla_loops(cases):
   # A flywheel's 7-row tableau has no power-of-two shape: the kernel option falls back to XLA loops.
   state = jax.tree_util.tree_map(lambda x: x[:50], cases["random2"])
-  fw = dict(angular_momentum_rate_max=20.0)
-  want = _run(state, jnp.float64, capjax.Config(kernel_block=0, **fw))
-  got = _run(state, jnp.float64, capjax.Config(kernel_block=4, **fw))
+  fw = capjax.Config(angular_momentum_rate_max=20.0)
+  want = _run(state, jnp.float64, capjax.Execution(kernel_block=0), fw)
+  got = _run(state, jnp.float64, capjax.Execution(kernel_block=4), fw)
   np.testing.assert_array_equal(want.status, got.status)
   np.testing.assert_array_equal(want.margin, got.margin)
 
@@ -163,11 +161,11 @@ def test_flywheel_states_use_xla_loops(cases):
 def test_engine_kernels_lower_to_triton(monkeypatch, dtype):
   """Every loop of the engine lowers to a Triton call for a GPU, on a machine without one."""
   pytest.importorskip("jax.experimental.pallas.triton")
-  monkeypatch.setattr(_kernel_loop, "_interpret", lambda: False)
+  monkeypatch.setattr(_loop, "_interpret", lambda: False)
   st = scenarios.random_multi_contact(jax.random.PRNGKey(3), 4, 2)
   spec = jax.tree_util.tree_map(
       lambda x: jax.ShapeDtypeStruct((1000,) + x.shape[1:], dtype if x.dtype == jnp.float64 else x.dtype), st)
-  f = jax.jit(lambda s: capjax.capturability(s, config=capjax.Config(kernel_block=1, chunk_size=1000)))
+  f = jax.jit(lambda s: capjax.capturability(s, execution=capjax.Execution(kernel_block=1, chunk_size=1000)))
   text = f.trace(spec).lower(lowering_platforms=("cuda",)).as_text()
   # stage 1's walk, the static interval, the walk back, the margin's repair, the C3.3 restarts' walk
   assert text.count("__gpu$xla.gpu.triton") == 5
@@ -176,28 +174,33 @@ def test_engine_kernels_lower_to_triton(monkeypatch, dtype):
 def test_kernel_loops_under_vmap(monkeypatch):
   """One state per call, vmapped (as an RL env step is): the kernels' batching gives the XLA loops' results."""
   st = scenarios.random_multi_contact(jax.random.PRNGKey(4), 16, 2)
-  run = lambda cfg: jax.jit(jax.vmap(lambda s: capjax.capturability(s, config=cfg)))
-  want, got = run(XLA)(st), run(capjax.Config(kernel_block=1))(st)
+  run = lambda ex: jax.jit(jax.vmap(lambda s: capjax.capturability(s, execution=ex)))
+  want, got = run(XLA)(st), run(capjax.Execution(kernel_block=1))(st)
   np.testing.assert_array_equal(np.asarray(got.status), np.asarray(want.status))
   np.testing.assert_allclose(np.asarray(got.margin), np.asarray(want.margin), rtol=1e-9, atol=1e-12)
-  # and the vmapped kernels lower to Triton calls for a GPU (a new Config: capturability's cache has the others)
-  monkeypatch.setattr(_kernel_loop, "_interpret", lambda: False)
+  # and the vmapped kernels lower to Triton calls for a GPU (a new Execution: capturability's cache has the others)
+  monkeypatch.setattr(_loop, "_interpret", lambda: False)
   spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), st)
-  text = run(capjax.Config(kernel_block=1, kernel_warps=2)).trace(spec).lower(lowering_platforms=("cuda",)).as_text()
+  text = run(capjax.Execution(kernel_block=1, kernel_warps=2)).trace(spec).lower(lowering_platforms=("cuda",)).as_text()
   assert text.count("__gpu$xla.gpu.triton") == 5
 
 
 def test_kernel_config():
-  cfg = capjax.Config()
-  assert cfg.kernel(jnp.float32, "gpu") == 1
-  assert cfg.kernel(jnp.float64, "gpu") == 1
-  assert cfg.kernel(jnp.float32, "cpu") == 0
-  assert capjax.Config(kernel_block=8).kernel(jnp.float64, "cpu") == 8
+  ex = capjax.Execution()
+  assert ex.kernel(jnp.float32, "gpu") == 1
+  assert ex.kernel(jnp.float64, "gpu") == 1
+  assert ex.kernel(jnp.float32, "cpu") == 0
+  assert ex.kernel(jnp.float32, "gpu", flywheel=True) == 0
+  assert capjax.Execution(kernel_block=8).kernel(jnp.float64, "cpu") == 8
+  # The deprecated aliases on Config still work.
+  assert capjax.Config(kernel_block=8).kernel(jnp.float64, "cpu") == 8 and capjax.Config().kernel(None, "gpu") == 1
   st = scenarios.random_multi_contact(jax.random.PRNGKey(3), 2, 2)
-  jaxpr = lambda cfg: str(jax.make_jaxpr(lambda s: capjax.capturability(s, config=cfg))(st))
-  assert "pallas_call" in jaxpr(capjax.Config(kernel_block=2)) and "pallas_call" not in jaxpr(XLA)
+  jaxpr = lambda ex: str(jax.make_jaxpr(lambda s: capjax.capturability(s, execution=ex))(st))
+  assert "pallas_call" in jaxpr(capjax.Execution(kernel_block=2)) and "pallas_call" not in jaxpr(XLA)
   for bad in (dict(kernel_block=3), dict(kernel_block=-2), dict(kernel_warps=0)):
+    with pytest.raises(ValueError, match="kernel"):
+      capjax.capturability(st, execution=capjax.Execution(**bad))
     with pytest.raises(ValueError, match="kernel"):
       capjax.capturability(st, config=capjax.Config(**bad))
   with pytest.raises(ValueError, match="power of two"):
-    _kernel_loop.masked_while(None, None, None, block=6)
+    _loop.masked_while(None, None, None, block=6)

@@ -229,7 +229,7 @@ def test_decision_tree():
   assert cplot.decision_path(Status.ZERO_VELOCITY) == []
   # Every status on the tree has exactly one leaf.
   for s in Status:
-    on_tree = s not in (Status.ZERO_VELOCITY, Status.MAX_ITERATIONS, Status.INVALID_INPUT)
+    on_tree = s not in (Status.ZERO_VELOCITY, Status.MAX_ITERATIONS, Status.INVALID_INPUT, Status.NO_CONTACT)
     assert bool(cplot.decision_path(s)) == on_tree, s
   codes = np.array([Status.C1, Status.C1, Status.C3_1, Status.C3_2_2, Status.ZERO_VELOCITY])
   ax = cplot.plot_decision(codes)

@@ -148,8 +148,11 @@ def test_reward_bounded_and_finite_on_every_status_and_margin():
   assert r(Status.ZERO_VELOCITY, 0.0, True) == 2.0 and r(Status.ZERO_VELOCITY, 0.0, False) == -2.0
   assert r(Status.INVALID_INPUT, 0.0) == -2.0 and r(Status.C3_1, np.nan) == -2.0 and r(Status.C1, -np.inf) == -2.0
   assert r(Status.C3_3, 0.0) == 0.0 and r(Status.MAX_ITERATIONS, 0.0) == 0.0
-  other = T.TermsConfig(invalid_score=-0.5, unknown_score=-0.25)
+  assert r(Status.NO_CONTACT, 0.0) == -2.0  # airborne: a fall risk, scored apart from bad input
+  other = T.TermsConfig(invalid_score=-0.5, unknown_score=-0.25, no_contact_score=-0.75)
   assert float(T.reward_from_result(_result(Status.INVALID_INPUT, 0.0), other)) == -0.5
+  assert float(T.reward_from_result(_result(Status.NO_CONTACT, 0.0), other)) == -0.75
+  assert bool(T.warning_from_result(_result(Status.NO_CONTACT, 0.0), cfg))
   assert float(T.reward_from_result(_result(Status.C3_3, 0.0), other)) == -0.25
   with pytest.raises(ValueError):
     T.TermsConfig(fall_width=0.0)
@@ -225,7 +228,8 @@ def test_terms_on_engine_results_random_invalid_extreme():
   # one state at a time: batch shape (), the compilation every direct engine call here shares
   res = _stack([_engine(com[i], vel[i], _take(contacts, i), 58.0) for i in range(n)])
   status = np.asarray(res.status)
-  assert status[6] == status[7] == Status.INVALID_INPUT and np.all(status[4:6] == Status.ZERO_VELOCITY)
+  assert status[6] == Status.INVALID_INPUT and status[7] == Status.NO_CONTACT
+  assert np.all(status[4:6] == Status.ZERO_VELOCITY)
   terms = T.terms_from_result(res)
   for x in (terms.score, terms.reward, terms.observation):
     assert np.all(np.isfinite(np.asarray(x)))
@@ -265,7 +269,7 @@ def test_reward_gradient_wrt_qvel_on_the_humanoid(humanoid):
   grad = jax.jit(jax.value_and_grad(f, has_aux=True))
   out = [grad(qvel, _take(data, i)) for i in range(2)]
   r, status, g = (np.stack([np.asarray(x) for x in xs]) for xs in zip(*[(o[0][0], o[0][1][0], o[1]) for o in out]))
-  assert status[1] == Status.INVALID_INPUT and r[1] == -1.0  # no contact
+  assert status[1] == Status.NO_CONTACT and r[1] == -1.0  # no contact
   assert status[0] in (Status.C1, Status.C3_1), status
   assert np.all(np.isfinite(g)) and np.all(np.isfinite(r))
   np.testing.assert_array_equal(g[1], 0.0)
@@ -415,8 +419,9 @@ def test_wrapper_reset_and_step_under_jit_and_vmap():
   # step (truncation, none here, would be cleared there); the one at rest never is
   status = res.status.reshape(n_steps, 3)
   assert np.all(np.isin(status[:, 0], [Status.UNBOUNDED_DECELERATION, Status.C3_1, Status.ZERO_VELOCITY]))
-  assert np.all(status[:, 1] == Status.INVALID_INPUT)
+  assert np.all(status[:, 1] == Status.NO_CONTACT)
   np.testing.assert_array_equal(ss.metrics["capjax_invalid"], status == Status.INVALID_INPUT)
+  np.testing.assert_array_equal(ss.metrics["capjax_airborne"], status == Status.NO_CONTACT)
   np.testing.assert_array_equal(ss.metrics["capjax_capturable"], [[1.0, 0.0, 0.0]] * n_steps)
   np.testing.assert_array_equal(ss.done, [[0, 1, 1]] * n_steps)
   np.testing.assert_array_equal(ss.metrics["capjax_predicted_fall"], [[0, 1, 1]] * n_steps)

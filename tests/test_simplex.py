@@ -130,7 +130,7 @@ def test_narrow_init_is_the_narrowed_full_init(dtype):
       np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)))
     np.testing.assert_array_equal(np.asarray(got.basis[:, :6]), np.asarray(want.basis))
     assert not np.any(np.asarray(got.basis[:, 6:]))
-    # narrow's padded form is init's (simplex_kernel.solve starts from it).
+    # narrow's padded form is init's (the loop kernels start from it).
     padded = simplex.narrow(full, lay, width)
     jax.tree_util.tree_map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), padded, got)
   assert 0 < int(np.sum(np.asarray(full.has_t))) < B

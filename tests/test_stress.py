@@ -37,9 +37,12 @@ def test_garbage_at_batch_1e5_stays_finite():
   st = res.status
   assert np.all(np.isin(st, [s.value for s in Status]))
   assert np.all(st[bad] == Status.INVALID_INPUT)
-  active_bad_mu = np.any(mask & (mu <= 0), axis=1) | ~mask.any(axis=1)
+  active_bad_mu = np.any(mask & (mu <= 0), axis=1)
   assert np.all(st[active_bad_mu] == Status.INVALID_INPUT)
-  assert np.all(~res.capturable[st == Status.INVALID_INPUT])
+  airborne = ~mask.any(axis=1) & ~active_bad_mu & ~bad
+  assert np.all(np.isin(st[airborne], [Status.NO_CONTACT, Status.INVALID_INPUT]))  # (or other garbage)
+  assert np.all(~res.capturable[np.isin(st, [Status.INVALID_INPUT, Status.NO_CONTACT])])
+  assert np.all(res.margin[np.isin(st, [Status.INVALID_INPUT, Status.NO_CONTACT])] == 0)
   assert np.all(res.margin[res.capturable] >= 0) and np.all(res.margin[~res.capturable] <= 0)
   # Most garbage is valid input: the algorithm itself ran on it.
   assert np.mean(st == Status.INVALID_INPUT) < 0.2
@@ -93,11 +96,11 @@ def test_compacting_the_loops_tails_changes_no_result():
   # 3 contacts: every stage runs, C3.3 restarts included; a low cap puts some states in MAX_ITERATIONS
   # while they are in the compacted tail.
   st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(7), 512, 3)
-  plain = capjax.Config(chunk_size=256, max_iterations=30)
-  compact = capjax.Config(chunk_size=256, max_iterations=30, compact=4, compact_levels=2)
+  config = capjax.Config(max_iterations=30)
+  compact = capjax.Execution(chunk_size=256, compact=4, compact_levels=2)
   assert compact.compact_sizes(256) == (64, 16)
-  a = capjax.capturability(st, config=plain)
-  b = capjax.capturability(st, config=compact)
+  a = capjax.capturability(st, config=config, execution=capjax.Execution(chunk_size=256))
+  b = capjax.capturability(st, config=config, execution=compact)
   status = np.asarray(a.status)
   assert np.sum(status == Status.MAX_ITERATIONS) > 0 and np.sum(status != Status.MAX_ITERATIONS) > 400
   assert len(np.unique(status)) >= 4
@@ -113,30 +116,33 @@ def _state_shapes(n, k, dtype):
 
 
 def test_chunks_bound_device_memory():
-  # Config.bytes_per_state is a fit to XLA's buffer assignment; held against a compiled program here
+  # Execution.bytes_per_state is a fit to XLA's buffer assignment; held against a compiled program here
   # (a chunk of 4,096 states, compacted like large batches), so a change of the engine's memory shows.
   for dtype, contacts, flywheel in ((jnp.float64, 2, 0.0), (jnp.float32, 3, 50.0)):
     n, k = 4096, 4 * contacts
-    config = capjax.Config(chunk_size=n, angular_momentum_rate_max=flywheel)
+    config, ex = capjax.Config(angular_momentum_rate_max=flywheel), capjax.Execution(chunk_size=n)
     shapes = _state_shapes(n, k, dtype) + (jax.ShapeDtypeStruct((n,), dtype),)
-    fn = jax.jit(lambda com, vel, c, mass: capjax.capturability(com, vel, c, mass, config=config))
+    fn = jax.jit(lambda com, vel, c, mass: capjax.capturability(com, vel, c, mass, config=config, execution=ex))
     m = fn.lower(*shapes).compile().memory_analysis()
     measured = (m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes) / n
-    assert measured == pytest.approx(config.bytes_per_state(dtype, k), rel=0.02)
+    assert measured == pytest.approx(ex.bytes_per_state(dtype, k, flywheel=flywheel > 0), rel=0.02)
   # An accelerator's default chunk: the largest power of two up to 2**20 within 7 GB.
-  for flywheel in (0.0, 50.0):
-    config = capjax.Config(angular_momentum_rate_max=flywheel)
+  ex = capjax.Execution()
+  for fw in (False, True):
     for dtype in (jnp.float32, jnp.float64):
       for k in range(1, 65):
-        kernel = config.kernel(dtype, "gpu") > 0  # the loops as kernels hold twice as much per state
-        chunk, size = config.chunk(dtype, k, backend="gpu"), config.bytes_per_state(dtype, k, kernel)
+        kernel = ex.kernel(dtype, "gpu", fw) > 0  # the loops as kernels hold twice as much per state
+        chunk, size = ex.chunk(dtype, k, backend="gpu", flywheel=fw), ex.bytes_per_state(dtype, k, kernel, fw)
         assert chunk * size <= 7e9 and (chunk == 1 << 20 or 2 * chunk * size > 7e9)
-  two_feet = capjax.Config()
+  two_feet = capjax.Execution()
   assert two_feet.chunk(jnp.float32, 8, backend="gpu") == 1 << 19  # kernels: 1e6 states in 2 chunks
-  assert capjax.Config(kernel_block=0).chunk(jnp.float32, 8, backend="gpu") == 1 << 20  # XLA loops: in one
+  assert capjax.Execution(kernel_block=0).chunk(jnp.float32, 8, backend="gpu") == 1 << 20  # XLA loops: in one
   assert two_feet.chunk(jnp.float64, 8, backend="gpu") == 1 << 18
   assert two_feet.chunk(backend="gpu") == 1 << 20 and two_feet.chunk(jnp.float64, 8, backend="cpu") == 1024
+  assert capjax.Execution(chunk_size=3000).chunk(jnp.float64, 64, backend="gpu") == 3000
+  # The deprecated aliases on Config give the same.
   assert capjax.Config(chunk_size=3000).chunk(jnp.float64, 64, backend="gpu") == 3000
+  assert capjax.Config().chunk(jnp.float32, 8, backend="gpu") == 1 << 19
 
 
 def test_gradient_over_several_chunks_runs():
@@ -156,21 +162,23 @@ def test_gradient_over_several_chunks_runs():
 
 
 def test_compaction_defaults_and_errors(monkeypatch):
-  auto = capjax.Config()
+  auto = capjax.Execution()
   # On CPU: on for calls of 4,096 states or more, in the chunks they are split into, one gather deep.
   assert auto.compact_sizes(256, 4096) == (64,) and auto.compact_sizes(256, 4095) == ()
-  assert capjax.Config(compact_levels=2).compact_sizes(256, 4096) == (64, 16)
-  assert capjax.Config(compact=0).compact_sizes(256, 10**6) == ()
+  assert capjax.Execution(compact_levels=2).compact_sizes(256, 4096) == (64, 16)
+  assert capjax.Execution(compact=0).compact_sizes(256, 10**6) == ()
   # On an accelerator (measured there at 1e6 states): on from 2**18 states.
   monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
   assert auto.compact_sizes(1 << 18, 1 << 18) == (1 << 16, 1 << 14)
   assert auto.compact_sizes((1 << 18) - 1, (1 << 18) - 1) == ()
   monkeypatch.undo()
-  assert capjax.Config(compact=8).compact_sizes(100) == (12,)  # no sub-batch under 8 states
+  assert capjax.Execution(compact=8).compact_sizes(100) == (12,)  # no sub-batch under 8 states
   st = capjax.scenarios.random_multi_contact(jax.random.PRNGKey(0), 4, 2)
   for bad in (-1, 1, 2.5):
-    with pytest.raises(ValueError, match="Config.compact"):
+    with pytest.raises(ValueError, match="Execution.compact"):
+      capjax.capturability(st, execution=capjax.Execution(compact=bad))
+    with pytest.raises(ValueError, match="Execution.compact"):  # the deprecated alias on Config
       capjax.capturability(st, config=capjax.Config(compact=bad))
   for bad in (0, 3, 1.0, True):
-    with pytest.raises(ValueError, match="Config.compact_levels"):
-      capjax.capturability(st, config=capjax.Config(compact_levels=bad))
+    with pytest.raises(ValueError, match="Execution.compact_levels"):
+      capjax.capturability(st, execution=capjax.Execution(compact_levels=bad))

@@ -248,7 +248,7 @@ class CapturabilityWrapper:
   The metrics always get ``capjax_margin`` (the engine's raw margin; the 1000
   sentinel included), ``capjax_score`` (``u``), ``capjax_reward`` (the term,
   whether or not it is added), ``capjax_capturable``, ``capjax_warn``,
-  ``capjax_predicted_fall`` and ``capjax_invalid`` (floats); ``info['capjax']``
+  ``capjax_predicted_fall``, ``capjax_invalid`` and ``capjax_airborne`` (floats); ``info['capjax']``
   carries the :class:`capjax.rl.terms.FallCarry`.
   """
 
@@ -274,7 +274,8 @@ class CapturabilityWrapper:
     metrics = {**state.metrics, "capjax_margin": res.margin.astype(dt), "capjax_score": terms.score.astype(dt),
                "capjax_reward": terms.reward.astype(dt), "capjax_capturable": res.capturable.astype(dt),
                "capjax_warn": terms.warn.astype(dt), "capjax_predicted_fall": terms.predicted_fall.astype(dt),
-               "capjax_invalid": (res.status == Status.INVALID_INPUT).astype(dt)}
+               "capjax_invalid": (res.status == Status.INVALID_INPUT).astype(dt),
+               "capjax_airborne": (res.status == Status.NO_CONTACT).astype(dt)}
     info = {**info, INFO_KEY: terms.carry}
     reward, done = state.reward, state.done
     if after_step and self.add_reward:

@@ -6,7 +6,7 @@ engine's margin has mixed units and a few sentinels (see the README's result
 table): ``>= 0`` in m/s^2 when capturable (``Config.max_margin = 1000`` for
 unbounded deceleration), ``<= 0`` in m/s when not, and ``0`` for the statuses
 that have no margin (``ZERO_VELOCITY``, ``C3_2_2``, ``C3_3``,
-``NO_STATIC_REGION``, ``MAX_ITERATIONS``, ``INVALID_INPUT``). An RL signal
+``NO_STATIC_REGION``, ``MAX_ITERATIONS``, ``INVALID_INPUT``, ``NO_CONTACT``). An RL signal
 must not inherit that: a reward of 1000 for one lucky state, or a NaN, wrecks
 a value function. So every term goes through one bounded **score** ``u`` in
 ``[-1, 1]`` (:func:`score`):
@@ -17,9 +17,11 @@ a value function. So every term goes through one bounded **score** ``u`` in
   boundary is, and smooth on each side);
 * ``ZERO_VELOCITY`` (at rest, measure zero in simulation): ``+1`` if the state
   is in static equilibrium (``capturable``), else ``-1``;
-* ``INVALID_INPUT`` (no active contact, e.g. airborne, or a non-finite state)
-  and any non-finite margin: ``invalid_score`` (default ``-1``: with no
-  contact the robot cannot stop without stepping);
+* ``NO_CONTACT`` (no active contact: airborne, a flight phase):
+  ``no_contact_score`` (default ``-1``: with no contact the robot cannot stop
+  without stepping, a fall risk);
+* ``INVALID_INPUT`` (a non-finite or malformed state) and any non-finite
+  margin: ``invalid_score`` (default ``-1``);
 * ``C3_3`` and ``MAX_ITERATIONS`` (the engine does not know): ``unknown_score``
   (default ``0``: no information).
 
@@ -31,8 +33,8 @@ Then:
 * :func:`termination`: a predicted fall after ``patience`` consecutive steps
   whose margin is ``<= threshold`` (default 0: "not capturable", the warning of
   :func:`capjax.mjx.rollout.label_rollout`), counted in a :class:`FallCarry`;
-  ``INVALID_INPUT`` warns, the unknown statuses do not, ``ZERO_VELOCITY``
-  warns when not in static equilibrium;
+  ``NO_CONTACT`` and ``INVALID_INPUT`` warn, the unknown statuses do not,
+  ``ZERO_VELOCITY`` warns when not in static equilibrium;
 * :func:`observation`: ``[u, one_hot(status)]``, ``(..., OBS_SIZE)``.
 
 Each is a pure function of ``(mjx_model, mjx_data)`` (and the carry);
@@ -55,7 +57,7 @@ import capjax
 from capjax.mjx import bridge
 from capjax.types import Config, Result, Status
 
-#: Status values are 1..13; the one-hot has one slot per value.
+#: Status values are 1..max(Status); the one-hot has one slot per value.
 N_STATUS = max(int(s) for s in Status)
 
 #: Size of :func:`observation`'s feature vector: the score and the status one-hot.
@@ -82,6 +84,7 @@ class TermsConfig:
     fall_width: [m/s] likewise for not-capturable states (their margin is the
       CoM speed the support could not kill); pushes that topple the humanoid
       leave a few tenths of m/s.
+    no_contact_score: ``u`` of ``NO_CONTACT`` states (airborne).
     invalid_score: ``u`` of ``INVALID_INPUT`` states and non-finite margins.
     unknown_score: ``u`` of ``C3_3`` and ``MAX_ITERATIONS``.
     threshold: a step warns where the margin is ``<=`` this (margin units: m/s
@@ -95,6 +98,7 @@ class TermsConfig:
   reward_scale: float = 1.0
   capturable_width: float = 1.0
   fall_width: float = 0.25
+  no_contact_score: float = -1.0
   invalid_score: float = -1.0
   unknown_score: float = 0.0
   threshold: float = 0.0
@@ -105,7 +109,7 @@ class TermsConfig:
       raise ValueError(f"widths must be > 0, got {self.capturable_width} and {self.fall_width}")
     if self.patience < 1:
       raise ValueError(f"patience must be >= 1, got {self.patience}")
-    for name in ("invalid_score", "unknown_score"):
+    for name in ("no_contact_score", "invalid_score", "unknown_score"):
       if not -1.0 <= getattr(self, name) <= 1.0:
         raise ValueError(f"{name} must lie in [-1, 1], got {getattr(self, name)}")
 
@@ -159,12 +163,12 @@ def _flags(res: Result):
   for s in UNKNOWN_STATUSES:
     unknown = unknown | (status == s)
   at_rest = status == Status.ZERO_VELOCITY
-  return invalid, unknown & ~invalid, at_rest & ~invalid
+  return invalid, unknown & ~invalid, at_rest & ~invalid, (status == Status.NO_CONTACT) & ~invalid
 
 
 def score_from_result(res: Result, config: TermsConfig = TermsConfig()) -> jax.Array:
   """``(...)`` the bounded score ``u`` in ``[-1, 1]`` of each state (module doc)."""
-  invalid, unknown, at_rest = _flags(res)
+  invalid, unknown, at_rest, airborne = _flags(res)
   # Non-finite margins are zeroed before the tanh, so the unselected branch of the
   # where below holds no nan for jax.grad to multiply by 0.
   m = jnp.where(jnp.isfinite(res.margin), res.margin, 0.0)
@@ -172,6 +176,7 @@ def score_from_result(res: Result, config: TermsConfig = TermsConfig()) -> jax.A
   u = jnp.tanh(m / width)
   u = jnp.where(at_rest, jnp.where(res.capturable, 1.0, -1.0), u)
   u = jnp.where(unknown, config.unknown_score, u)
+  u = jnp.where(airborne, config.no_contact_score, u)
   return jnp.where(invalid, config.invalid_score, u).astype(m.dtype)
 
 
@@ -183,13 +188,13 @@ def reward_from_result(res: Result, config: TermsConfig = TermsConfig()) -> jax.
 def warning_from_result(res: Result, config: TermsConfig = TermsConfig()) -> jax.Array:
   """``(...)`` bool: does this step count towards a predicted fall?
 
-  ``margin <= threshold``, except: ``INVALID_INPUT`` (or a non-finite margin)
-  always warns; ``C3_3`` and ``MAX_ITERATIONS`` never do (no evidence);
+  ``margin <= threshold``, except: ``NO_CONTACT`` and ``INVALID_INPUT`` (or a
+  non-finite margin) always warn; ``C3_3`` and ``MAX_ITERATIONS`` never do (no evidence);
   ``ZERO_VELOCITY`` warns when the state is not in static equilibrium.
   """
-  invalid, unknown, at_rest = _flags(res)
+  invalid, unknown, at_rest, airborne = _flags(res)
   m = jnp.where(jnp.isfinite(res.margin), res.margin, 0.0)
-  warn = m <= config.threshold
+  warn = (m <= config.threshold) | airborne
   warn = jnp.where(at_rest, ~res.capturable, warn)
   return jnp.where(invalid, True, jnp.where(unknown, False, warn))
 
