@@ -169,3 +169,42 @@ def plot_roc(margins, fell, ax=None, title=None):
     ax.set_title(title)
   ax.legend(loc="lower right")
   return ax
+
+
+def speed_margin_scores(state, fell, gravity=(0.0, 0.0, -9.81), *, config=None, chunk: int = 1024) -> dict:
+  """The speed margin (:func:`capjax.speed_margin`) of ``state`` as a predictor of ``fell``: AUC and rates at 0.
+
+  Args:
+    state: a :class:`capjax.CentroidalState` with batch ``(n,)``.
+    fell: ``(n,)`` bool, the outcome (falls are the positives).
+    gravity: ``(3,)`` [m/s^2].
+    config: the engine's :class:`capjax.Config` (default ``Config()``).
+    chunk: states per call (the last one padded), so that every ``n`` uses one compiled program.
+
+  Returns:
+    ``{"margin": (n,) [m/s], "auc", "false_alarm_at_0", "detection_at_0", "mean_evaluations"}``
+    (the rates and AUC are ``None`` when ``fell`` has one class only).
+  """
+  import jax
+  import jax.numpy as jnp
+
+  from capjax.speed_margin import speed_margin
+  from capjax.types import Config
+  config = Config() if config is None else config
+  n = int(np.shape(state.com)[0])
+  margins, evals = [], []
+  for i in range(0, n, chunk):
+    idx = np.minimum(np.arange(i, i + chunk), n - 1)
+    part = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx], state)
+    r = speed_margin(part, gravity=gravity, config=config)
+    real = min(chunk, n - i)
+    margins.append(np.asarray(r.margin)[:real])
+    evals.append(np.asarray(r.n_evaluations)[:real])
+  m = np.concatenate(margins)
+  f = np.asarray(fell, bool)
+  out = {"margin": m, "auc": None, "false_alarm_at_0": None, "detection_at_0": None,
+         "mean_evaluations": float(np.concatenate(evals).mean())}
+  if 0 < f.sum() < f.size:
+    c = roc(m, f)
+    out.update(auc=auc(c), false_alarm_at_0=c.at_zero[0], detection_at_0=c.at_zero[1])
+  return out

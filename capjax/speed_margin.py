@@ -282,7 +282,8 @@ def _body(c: _Carry, inp: _Inputs, opts: _Opts) -> _Carry:
       g_hi=dnv(g, c.g_hi), dg_hi=dnv(dg, c.dg_hi), st_lo=upv(r.status, c.st_lo), st_hi=dnv(r.status, c.st_hi),
       fs_lo=upv(fs, c.fs_lo), fs_hi=dnv(fs, c.fs_hi),
       # An end moved by its own Newton step remembers the step (for the next one's ratio).
-      p_lo=upv(jnp.where(from_lo, step, jnp.inf), c.p_lo), p_hi=dnv(jnp.where(from_hi, step, jnp.inf), c.p_hi), cap0=jnp.where(first, cap, c.cap0),
+      p_lo=upv(jnp.where(from_lo, step, jnp.inf), c.p_lo), p_hi=dnv(jnp.where(from_hi, step, jnp.inf), c.p_hi),
+      cap0=jnp.where(first, cap, c.cap0),
       k_newton=c.k_newton + (live & by_newton).astype(jnp.int32),
       k_double=c.k_double + (live & by_doubling).astype(jnp.int32), last_up=jnp.where(live, up, c.last_up),
       w1=jnp.where(refine, c.hi - c.lo, c.w1), w2=jnp.where(refine, c.w1, c.w2),

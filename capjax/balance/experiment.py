@@ -33,7 +33,15 @@ SETTINGS = {"2_coplanar": "flat", "2_non_coplanar": "tilted", "3_contacts": "wal
 TITLES = {"2_coplanar": "2 coplanar contacts", "2_non_coplanar": "2 non-coplanar contacts",
           "3_contacts": "3 contacts", "4_contacts": "4 contacts"}
 PREDICTORS = ("capjax", "cp_convex_hull", "cp_support_polygon")
-PREDICTOR_TITLES = {"capjax": "capjax", "cp_convex_hull": "CP convex hull", "cp_support_polygon": "CP support polygon"}
+PREDICTOR_TITLES = {"capjax": "capjax", "cp_convex_hull": "CP convex hull", "cp_support_polygon": "CP support polygon",
+                    "speed_margin": "speed margin"}
+#: Predictors reported where a result holds them (``scripts/speed_margin_value.py`` adds them to saved results).
+OPTIONAL_PREDICTORS = ("speed_margin",)
+
+
+def predictors_of(r) -> tuple:
+  """The predictors a :class:`SettingResult` holds margins of, in table order."""
+  return PREDICTORS + tuple(k for k in OPTIONAL_PREDICTORS if k in r.margins)
 
 
 def robot_for(model: mujoco.MjModel, scene: str) -> ctl.Robot:
@@ -153,7 +161,7 @@ def summarize(r: SettingResult, n_sub: int = 10) -> dict:
   if r.fell.all() or not r.fell.any():
     return s
   size = max(n // n_sub, 1)
-  for name in PREDICTORS:
+  for name in predictors_of(r):
     m = r.margins[name]
     c = metrics.roc(m, r.fell)
     sub = subsample_aucs(m, r.fell, n_sub)
@@ -176,11 +184,12 @@ def plot_setting(r: SettingResult, path: Path, n_sub: int = 10) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-  metrics.plot_roc({PREDICTOR_TITLES[k]: r.margins[k] for k in PREDICTORS}, r.fell, ax=ax,
+  names = predictors_of(r)
+  metrics.plot_roc({PREDICTOR_TITLES[k]: r.margins[k] for k in names}, r.fell, ax=ax,
                    title=f"{TITLES[r.setting]} ({r.fell.shape[0]} states, {int(r.fell.sum())} falls)")
-  colors = [line.get_color() for line in ax.lines[:len(PREDICTORS)]]
+  colors = [line.get_color() for line in ax.lines[:len(names)]]
   for idx in subsamples(r.fell, n_sub):
-    for k, color in zip(PREDICTORS, colors):
+    for k, color in zip(names, colors):
       c = metrics.roc(r.margins[k][idx], r.fell[idx])
       ax.plot(c.false_alarm, c.detection, color=color, alpha=0.15, linewidth=0.7)
   fig.tight_layout()

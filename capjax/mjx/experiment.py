@@ -55,7 +55,7 @@ PREDICTORS = ("capjax", "cp_convex_hull", "cp_support_polygon")
 
 #: Legend titles of :data:`PREDICTORS`.
 PREDICTOR_TITLES = {"capjax": "capjax", "cp_convex_hull": "CP convex hull",
-                    "cp_support_polygon": "CP support polygon"}
+                    "cp_support_polygon": "CP support polygon", "speed_margin": "speed margin"}
 
 
 # ---------------------------------------------------------------------------
@@ -156,6 +156,8 @@ ARRAY_DOCS = {
                              "positive inside; nan where not computed.",
     "cp_margin_support_polygon": "(n, T) capture point's signed distance to the support polygon [m], "
                                  "positive inside; nan where not computed.",
+    "speed_margin": "(n,) capjax.speed_margin at the push (record 0) [m/s]: >= 0 capturable (how much faster along "
+                    "the CoM velocity), < 0 not (how much slower); only where add_speed_margin ran.",
     "fell": "(n,) bool, the simulated outcome: a start contact point slid > slide_limit, or the pelvis "
             "went below min_base_height, or the simulation diverged, at some record.",
     "fall_time": "(n,) time of the first fallen record [s], inf without a fall.",
@@ -357,7 +359,29 @@ def t0_margins(arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
     key = f"cp_margin_{region}"
     if key in arrays and np.all(np.isfinite(arrays[key][:, 0])):
       out[f"cp_{region}"] = arrays[key][:, 0]
+  if "speed_margin" in arrays:
+    out["speed_margin"] = arrays["speed_margin"]
   return out
+
+
+def push_states(arrays: Dict[str, np.ndarray]) -> capjax.CentroidalState:
+  """The centroidal states at the push (record 0) of a dataset, batch ``(n,)``."""
+  a = lambda k: jnp.asarray(arrays[k][:, 0])
+  contacts = capjax.Contacts(points=a("points"), normals=a("normals"), mu=a("mu"), mask=a("mask"))
+  return capjax.CentroidalState(com=a("com"), com_vel=a("com_vel"), mass=a("mass"), contacts=contacts)
+
+
+def add_speed_margin(exp: Experiment, config: Config = Config()) -> Experiment:
+  """Adds ``arrays["speed_margin"]`` (:func:`capjax.speed_margin` at the push) and redoes the summary.
+
+  The summary's predictors then include ``speed_margin``; its evaluations per
+  state are in ``summary["speed_margin_mean_evaluations"]``.
+  """
+  scores = metrics.speed_margin_scores(push_states(exp.arrays), exp.arrays["fell"], config=config)
+  exp.arrays["speed_margin"] = scores["margin"]
+  exp.summary = summarize(exp)
+  exp.summary["speed_margin_mean_evaluations"] = scores["mean_evaluations"]
+  return exp
 
 
 def lead_times(arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
