@@ -131,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="label one state every STEPS simulation steps of 2 ms "
                         f"(default: {HUMANOID_DEFAULTS['record_every']}, i.e. every 10 ms)")
   sim.add_argument("--no-plots", dest="plots", action="store_false", help="skip the PNG plots")
+  sim.add_argument("--no-speed-margin", dest="speed_margin", action="store_false",
+                   help="skip capjax.speed_margin at the pushes (a row of the summary; about 7 engine calls a state)")
   sim.add_argument("--all-cpus", action="store_true",
                    help="do not pin the process to one CPU core (on CPU it is pinned by default: a multi-threaded "
                         "XLA:CPU process running MJX rollouts was seen to hang; see capjax.mjx.experiment)")
@@ -216,8 +218,8 @@ def resolve_label_job(args: argparse.Namespace, parser: argparse.ArgumentParser)
   if random_given and humanoid_given:
     parser.error(f"{', '.join(map(flag, humanoid_given))} (humanoid rollouts) cannot be combined with "
                  f"{', '.join(map(flag, random_given))} (random states)")
-  if random_given and (args.plots is False or args.all_cpus):
-    parser.error("--no-plots and --all-cpus belong to the humanoid job")
+  if random_given and (args.plots is False or args.all_cpus or args.speed_margin is False):
+    parser.error("--no-plots, --no-speed-margin and --all-cpus belong to the humanoid job")
   if random_given:
     args.job = "random"
     missing = [f for f, v in (("--n", args.n), ("--out", args.out)) if v is None]
@@ -497,6 +499,10 @@ def _label_humanoid(args: argparse.Namespace) -> int:
       exp = experiment.run_experiment(args.scene, args.rollouts, (args.push_min, args.push_max), args.duration,
                                       args.seed, record_every=args.record_every, batch=args.batch,
                                       baselines="all" if args.baselines else "none", progress=bar)
+    if args.speed_margin:
+      # The speed margin at each push (capjax.speed_margin: about 7 engine evaluations per state), a row of the
+      # summary's table beside the paper's margin and the capture-point margins.
+      experiment.add_speed_margin(exp)
   paths = experiment.write_outputs(exp, args.out, command=command, plots=args.plots)
   print(experiment.summary_text(exp.summary))
   print("wrote " + ", ".join(str(p) for p in paths))

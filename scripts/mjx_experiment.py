@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional
 
-from _common import cpu_model  # noqa: E402  (scripts/ is on sys.path when run as a script)
+from _common import cpu_model, replace_section  # noqa: E402  (scripts/ is on sys.path when run as a script)
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -63,6 +63,7 @@ def worker_experiment(args) -> None:
   jax.config.update("jax_enable_x64", True)
   exp = experiment.run_experiment(args.worker_scene, args.rollouts, (args.push_min, args.push_max), args.duration,
                                   args.seed, record_every=args.record_every, batch=args.batch, baselines="all")
+  experiment.add_speed_margin(exp)  # capjax.speed_margin at each push: a fourth predictor of the tables
   out = Path(args.data) / args.worker_scene
   experiment.write_outputs(exp, out, command=args.command)
   print(experiment.summary_text(exp.summary), flush=True)
@@ -234,6 +235,10 @@ def combined_figures(data: Path, figures: Path, scenes) -> List[Path]:
   return out
 
 
+#: The markers of this script's section of ``--doc``.
+START, END = "<!-- mjx-experiment:start -->", "<!-- mjx-experiment:end -->"
+
+
 def write_report(args, summaries: Dict[str, dict], throughput: Dict[str, dict], run: dict,
                  figures: List[Path], extra: Dict[str, dict]) -> str:
   doc = Path(args.doc)
@@ -244,6 +249,8 @@ def write_report(args, summaries: Dict[str, dict], throughput: Dict[str, dict], 
   if args.report_only:
     produced += f"; this page re-rendered from its saved data by `{args.command}`"
   lines = [
+      START,
+      "",
       "# Push-recovery experiment: capjax vs the capture-point margins on the MJX humanoid",
       "",
       produced + ".",
@@ -290,15 +297,16 @@ def write_report(args, summaries: Dict[str, dict], throughput: Dict[str, dict], 
       "",
       "## Results",
       "",
-      "| scene | contacts | rollouts | fell | AUC capjax | AUC CP hull | AUC CP support | median lead capjax [s] "
-      "| median lead height [s] |",
-      "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+      "| scene | contacts | rollouts | fell | AUC capjax | AUC CP hull | AUC CP support | AUC speed margin "
+      "| median lead capjax [s] | median lead height [s] |",
+      "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
   ]
   for s, sm in summaries.items():
     p, l = sm["predictors"], sm["lead_time"]
     lines.append(f"| {s} | {CONTACTS[s]} | {sm['n_rollouts']} | {100 * sm['fall_rate']:.1f}% | "
                  f"{f3(p['capjax']['auc'])} | {f3(p.get('cp_convex_hull', {}).get('auc'))} | "
-                 f"{f3(p.get('cp_support_polygon', {}).get('auc'))} | {f3(l['capjax']['median'], '.2f')} | "
+                 f"{f3(p.get('cp_support_polygon', {}).get('auc'))} | {f3(p.get('speed_margin', {}).get('auc'))} | "
+                 f"{f3(l['capjax']['median'], '.2f')} | "
                  f"{f3(l['height']['median'], '.2f')} |")
   lines += ["", "Rates at threshold 0 (false alarm FA, detection DR) and lead times of every predictor "
             "(median / mean [s], share of falls warned before they happened):", "",
@@ -420,9 +428,11 @@ def write_report(args, summaries: Dict[str, dict], throughput: Dict[str, dict], 
             "- The datasets (`labels.npz` with every recorded state, its labels and the outcomes; `README.txt` "
             f"documents each key) and per-scene plots are in `{_shown(args.data)}/<scene>/`, not in git.",
             ""]
+  lines += [END]
   text = "\n".join(lines)
   doc.parent.mkdir(parents=True, exist_ok=True)
-  doc.write_text(text)
+  # Its own section of the page (between START and END); the other sections of docs/results.md are kept.
+  replace_section(doc, START, END, text)
   return text
 
 

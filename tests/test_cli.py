@@ -209,7 +209,8 @@ def test_label_humanoid_tiny(tmp_path):
       if attempt:
         raise
   assert proc.returncode == 0, proc.stdout + proc.stderr
-  for text in ("scene flat: 4 rollouts", "t=0 margin", "AUC", "lead time", "height heuristic", "env-steps/s"):
+  for text in ("scene flat: 4 rollouts", "t=0 margin", "AUC", "speed margin", "lead time", "height heuristic",
+               "env-steps/s"):
     assert text in proc.stdout, text
   for name in ("labels.npz", "README.txt", "summary.json", "summary.txt", "margin_over_time.png"):
     assert (tmp_path / name).stat().st_size > 0, name
@@ -218,6 +219,8 @@ def test_label_humanoid_tiny(tmp_path):
   assert d["margin"].shape == d["cp_margin_support_polygon"].shape == (n, t) and d["fell"].shape == (n,)
   assert d["time"].shape == (t,) and d["points"].shape == (n, t, 12, 3) and d["margin"].dtype == np.float64
   assert np.all(np.isfinite(d["margin"])) and np.all(d["push_speed"] >= 0.3 - 1e-9)
+  # the speed margin at the push: the engine's label as its sign
+  assert d["speed_margin"].shape == (n,) and np.all((d["speed_margin"] >= 0) == d["capturable"][:, 0])
   readme = (tmp_path / "README.txt").read_text()
   assert "(undocumented)" not in readme and all(f"  {k}  " in readme for k in d)
   summary = json.loads((tmp_path / "summary.json").read_text())
