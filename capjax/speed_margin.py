@@ -43,8 +43,9 @@ a batch pays little for its slowest states.
 - ``|v| <= Config.zero_velocity_tol``: the direction is undefined; ``m = 0``,
   ``capturable`` is the engine's ZERO_VELOCITY label (static equilibrium),
   ``ZERO_VELOCITY``;
-- the engine's INVALID_INPUT (non-finite input, ...) or no active contact:
-  ``m = 0``, ``capturable = False``, ``INVALID_INPUT``;
+- the engine's INVALID_INPUT (non-finite input, ...): ``m = 0``,
+  ``capturable = False``, ``INVALID_INPUT``; its NO_CONTACT (airborne): ``m = 0``,
+  ``capturable = False``, ``NO_CONTACT``;
 - the step cap: ``m`` is the capturable end found (``-|v|`` if none), ``MAX_STEPS``.
 
 Every output is finite.
@@ -94,8 +95,6 @@ _COMPACT = 8
 _MIN_COMPACT = 32
 
 
-#: Engine statuses at ``v`` that end the search as INVALID_INPUT (bad input, no active contact).
-_NO_SEARCH = tuple(Status[name] for name in ("INVALID_INPUT", "NO_CONTACT") if name in Status.__members__)
 
 
 class SpeedMarginStatus(enum.IntEnum):
@@ -110,10 +109,12 @@ class SpeedMarginStatus(enum.IntEnum):
   NOT_CAPTURABLE_ALONG_D = 2
   #: ``|v| <= Config.zero_velocity_tol``: no direction; ``margin = 0``, ``capturable`` = static equilibrium.
   ZERO_VELOCITY = 3
-  #: The engine said INVALID_INPUT (or that no contact is active): ``margin = 0``, ``capturable = False``.
+  #: The engine said INVALID_INPUT: ``margin = 0``, ``capturable = False``.
   INVALID_INPUT = 4
   #: ``max_steps`` iterations were not enough: ``margin`` is the capturable end found (``-|v|`` if none).
   MAX_STEPS = 5
+  #: The engine said NO_CONTACT (airborne: no speed is capturable): ``margin = 0``, ``capturable = False``.
+  NO_CONTACT = 6
 
 
 class SpeedMargin(NamedTuple):
@@ -266,14 +267,17 @@ def _body(c: _Carry, inp: _Inputs, opts: _Opts) -> _Carry:
   dnv = lambda new, old: jnp.where(down, new, old)
 
   zero_v = first & (r.status == Status.ZERO_VELOCITY)
-  invalid = first & functools.reduce(jnp.logical_or, [r.status == code for code in _NO_SEARCH])
+  bad_input = first & (r.status == Status.INVALID_INPUT)
+  airborne = first & (r.status == Status.NO_CONTACT)
+  invalid = bad_input | airborne
   at_cap = up & ~c.has_hi & (q >= s_cap) & ~first
   none = down & ~c.has_lo & (q <= -inp.u0) & ~first
   width_tol = jnp.maximum(tol, 4 * jnp.finfo(dt).eps * jnp.abs(inp.u0 + hi))
   conv = live & has_lo & has_hi & (hi - lo <= width_tol) & ~zero_v & ~invalid
   status = c.status
   for flag, code in ((conv, SpeedMarginStatus.CONVERGED), (none, SpeedMarginStatus.NOT_CAPTURABLE_ALONG_D),
-                     (at_cap, SpeedMarginStatus.AT_CAP), (invalid, SpeedMarginStatus.INVALID_INPUT),
+                     (at_cap, SpeedMarginStatus.AT_CAP), (bad_input, SpeedMarginStatus.INVALID_INPUT),
+                     (airborne, SpeedMarginStatus.NO_CONTACT),
                      (zero_v, SpeedMarginStatus.ZERO_VELOCITY)):
     status = jnp.where(flag, code, status)
   refine = live & both_before
@@ -352,7 +356,7 @@ def _search(com, com_vel, contacts, mass, gravity, opts: _Opts):
   margin = jnp.where(st == SpeedMarginStatus.NOT_CAPTURABLE_ALONG_D, -inp.u0, margin)
   margin = jnp.where(st == SpeedMarginStatus.MAX_STEPS, jnp.where(c.has_lo, c.lo, -inp.u0), margin)
   margin = jnp.where(jnp.isfinite(margin), margin, 0.0)
-  capturable = c.cap0 & (st != SpeedMarginStatus.INVALID_INPUT)
+  capturable = c.cap0 & (st != SpeedMarginStatus.INVALID_INPUT) & (st != SpeedMarginStatus.NO_CONTACT)
   _, _, ok = _end(c, dt)
   differentiable = ok | (st == SpeedMarginStatus.NOT_CAPTURABLE_ALONG_D)
   out = SpeedMargin(margin=margin, capturable=capturable, status=st, n_evaluations=c.n_evals,

@@ -116,7 +116,7 @@ def test_sign_is_the_engine_label_on_every_setting(float64_run):
 def test_bad_input_and_zero_velocity_get_a_status(float64_run):
   _, _, r, label, _, _, status = float64_run
   st, m = np.asarray(r.status), np.asarray(r.margin)
-  assert st[0] == SpeedMarginStatus.INVALID_INPUT and st[1] == SpeedMarginStatus.INVALID_INPUT
+  assert st[0] == SpeedMarginStatus.INVALID_INPUT and st[1] == SpeedMarginStatus.NO_CONTACT  # NaN; airborne
   assert not r.capturable[0] and not r.capturable[1]
   assert st[2] == SpeedMarginStatus.ZERO_VELOCITY and bool(r.capturable[2]) == bool(label[2])
   assert np.all(m[:BAD] == 0) and not np.any(np.asarray(r.differentiable)[:BAD])
