@@ -45,9 +45,8 @@ from capjax._progress import Progress
 from capjax import baselines
 from capjax.batching import capturability_chunked, map_chunked
 from capjax.sharding import label_sharded
-from capjax.types import CentroidalState, Contacts, Result, Status
+from capjax.types import GRAVITY, CentroidalState, Contacts, Result, Status
 
-GRAVITY = (0.0, 0.0, -9.81)
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 
 #: The environment variable that gives ``--compile-cache`` its default (off when unset: see use_compile_cache).

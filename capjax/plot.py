@@ -55,7 +55,7 @@ import numpy as np
 
 from capjax import baselines, cones, integrate, simplex
 from capjax.capturability import capturability, walk_lp_data
-from capjax.types import Config, Contacts, Result, Status
+from capjax.types import GRAVITY, Config, Contacts, Result, Status
 
 __all__ = [
     "Envelope", "AlphaPolygon", "Walk", "alpha_polygon", "walk",
@@ -64,7 +64,7 @@ __all__ = [
     "plot_mujoco_scene", "decision_path", "close", "ALPHA_LABEL", "DDALPHA_LABEL", "DALPHA_LABEL", "MARGIN_LABEL",
 ]
 
-_GRAVITY = (0.0, 0.0, -9.81)
+_GRAVITY = GRAVITY
 #: Rounds of :func:`alpha_polygon`'s search for pieces the grid missed (and of its end refinements).
 _MAX_ROUNDS = 30
 #: Resolution of the ends of the feasible interval [m] (relative to 1 + |alpha|).

@@ -64,7 +64,6 @@ full width.
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import functools
 import math
@@ -76,9 +75,9 @@ import optax
 
 from capjax.capturability import capturability
 from capjax.cones import concat_contacts, rectangle_contacts
-from capjax.types import CentroidalState, Config, Contacts, Status
+from capjax.types import GRAVITY, CentroidalState, Config, Contacts, Status, _pytree
 
-_GRAVITY = (0.0, 0.0, -9.81)
+_GRAVITY = GRAVITY  # the default of every study
 
 
 class PushStatus(enum.IntEnum):
@@ -688,13 +687,6 @@ def worst_push(state: CentroidalState, *, n_starts: int = 8, n_steps: int = 30, 
 
 # ---------------------------------------------------------------------------
 # Study 3: where to put a hand on a wall.
-
-
-def _pytree(cls):
-  """A frozen dataclass registered as a pytree whose every field is a leaf."""
-  cls = dataclasses.dataclass(frozen=True)(cls)
-  fields = [f.name for f in dataclasses.fields(cls)]
-  return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
 
 
 @_pytree

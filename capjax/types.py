@@ -19,6 +19,10 @@ import jax.numpy as jnp
 
 
 
+#: Standard gravity [m/s^2], the default ``gravity`` of the engine, the baselines and the studies.
+GRAVITY = (0.0, 0.0, -9.81)
+
+
 def _pytree(cls):
   """Registers a frozen dataclass as a pytree whose every field is a leaf."""
   cls = dataclasses.dataclass(frozen=True)(cls)
