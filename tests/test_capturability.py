@@ -185,14 +185,14 @@ def test_walk_start_loop_changes_no_result(monkeypatch, max_iterations):
   Bitwise on every Result leaf, the MAX_ITERATIONS statuses of a low cap included (the start's handoff to
   the full body counts no iteration).
   """
-  engine = importlib.import_module("capjax.capturability")  # (capjax.capturability is the function)
+  walk = importlib.import_module("capjax.walk")
   s = scenarios.random_multi_contact(jax.random.PRNGKey(11), 512, 2)
   config = capjax.Config(chunk_size=64, compact=4, max_iterations=max_iterations)
   run = lambda: jax.tree_util.tree_map(np.asarray, capjax.capturability(
       s.com, s.com_vel, s.contacts, s.mass, config=config))
   split = run()
-  one_loop = engine._run_walk
-  monkeypatch.setattr(engine, "_run_walk", lambda *a, split=False, **k: one_loop(*a, **k))
+  one_loop = walk.run_walk
+  monkeypatch.setattr(walk, "run_walk", lambda *a, split=False, **k: one_loop(*a, **k))
   jax.clear_caches()  # the engine's jitted stages would otherwise keep the split program
   joined = run()
   jax.clear_caches()
