@@ -394,13 +394,14 @@ def test_wrapper_reset_and_step_under_jit_and_vmap():
 
   s0, ss = run(keys)
   metric_keys = {"capjax_margin", "capjax_score", "capjax_reward", "capjax_capturable", "capjax_warn",
-                 "capjax_predicted_fall", "capjax_invalid", "height"}
+                 "capjax_predicted_fall", "capjax_invalid", "capjax_airborne", "height"}
   assert s0.obs.shape == (3, env.observation_size) and ss.obs.shape == (n_steps, 3, env.observation_size)
   assert set(s0.metrics) == set(ss.metrics) == metric_keys
-  # the starts: at rest capturable; in the air no contact (INVALID); sliding at 3 m/s it cannot
+  # the starts: at rest capturable; in the air no contact (NO_CONTACT); sliding at 3 m/s it cannot
   # stop over its 30 cm sole. The reset counts its state's warning.
   np.testing.assert_array_equal(s0.metrics["capjax_capturable"], [1.0, 0.0, 0.0])
-  np.testing.assert_array_equal(s0.metrics["capjax_invalid"], [0.0, 1.0, 0.0])
+  np.testing.assert_array_equal(s0.metrics["capjax_airborne"], [0.0, 1.0, 0.0])
+  np.testing.assert_array_equal(s0.metrics["capjax_invalid"], [0.0, 0.0, 0.0])
   assert float(s0.metrics["capjax_margin"][2]) < 0
   np.testing.assert_array_equal(s0.info["capjax"].count, [0, 1, 1])
   np.testing.assert_array_equal(s0.done, 0.0)
@@ -439,7 +440,7 @@ def test_wrapper_reset_and_step_under_jit_and_vmap():
   assert q.obs.shape == (base.observation_size,) and quiet.observation_size == base.observation_size
   np.testing.assert_allclose(q.obs, ss.obs[0, 1, :base.observation_size], rtol=1e-12)
   assert float(q.reward) == 1.0 and float(q.done) == 0.0
-  assert float(q.metrics["capjax_invalid"]) == 1.0 and float(q.metrics["capjax_predicted_fall"]) == 1.0
+  assert float(q.metrics["capjax_airborne"]) == 1.0 and float(q.metrics["capjax_predicted_fall"]) == 1.0
   assert float(q.metrics["capjax_reward"]) == -0.5  # reported, not added
 
 
