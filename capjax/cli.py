@@ -39,7 +39,6 @@ from typing import Callable, Optional, Sequence
 import jax
 import numpy as np
 
-import capjax
 from capjax import configure_cpu, scenarios
 from capjax._progress import Progress
 from capjax import baselines
@@ -305,24 +304,8 @@ def label_arrays(inputs: dict, batch: int, progress: Optional[Progress] = None,
     # Every device (one per CPU core: main() asks for them) judges its slice of each batch; the labels are
     # bitwise those of one device (capjax.label_sharded).
     res = label_sharded(inputs["com"], inputs["com_vel"], contacts, inputs["mass"], GRAVITY,
-                        chunk_size=max(1, batch // devices), progress=_Timed(progress, record))
+                        chunk_size=max(1, batch // devices), progress=progress or False, on_chunk=record)
   return _to_numpy(res)
-
-
-class _Timed:
-  """A progress sink for :func:`label_arrays`' sharded path: times each call (``record(start, n, seconds)``)
-  and passes the count on to ``progress`` (or nothing)."""
-
-  def __init__(self, progress: Optional[Progress], record: Callable[[int, int, float], None]):
-    self.progress, self.record = progress, record
-    self.done, self.t = 0, time.perf_counter()
-
-  def update(self, n: int) -> None:
-    now = time.perf_counter()
-    self.record(self.done, n, now - self.t)
-    self.done, self.t = self.done + n, now
-    if self.progress is not None:
-      self.progress.update(n)
 
 
 #: The baseline columns of labels.npz and what they hold.

@@ -87,7 +87,8 @@ def _program(fn: Callable, mesh: Mesh, static: tuple) -> Callable:
 
 
 def map_sharded(fn: Callable, batch, shared=None, *, engine_chunk: int, mesh: Optional[Mesh] = None,
-                chunk_size: Optional[int] = None, progress: bool | Progress = False, label: str = "states", **static):
+                chunk_size: Optional[int] = None, progress: bool | Progress = False, label: str = "states",
+                on_chunk: Optional[Callable[[int, int, float], None]] = None, **static):
   """``fn(batch, shared, **static)`` of a flat host batch, on the devices of ``mesh``, call by call.
 
   ``fn`` is a per-state map that judges its batch in one solve or in chunks of
@@ -107,6 +108,8 @@ def map_sharded(fn: Callable, batch, shared=None, *, engine_chunk: int, mesh: Op
     chunk_size: states per device per call, rounded up to whole chunks, two
       at least (default: the whole batch in one call).
     progress: ``True`` or a :class:`capjax._progress.Progress` to advance.
+    on_chunk: called as ``on_chunk(start, n_real, seconds)`` after each call (as in
+      :func:`capjax.batching.map_chunked`).
     label: the progress bar's title.
     static: hashable keyword arguments of ``fn`` (e.g. ``config``).
 
@@ -158,7 +161,8 @@ def map_sharded(fn: Callable, batch, shared=None, *, engine_chunk: int, mesh: Op
     out_tree[:] = [t]
     return {str(i): np.asarray(y)[:m] for i, y in enumerate(ys)}
 
-  out = map_chunked(call, {str(i): v for i, v in enumerate(leaves)}, chunk_size=size, progress=progress, label=label)
+  out = map_chunked(call, {str(i): v for i, v in enumerate(leaves)}, chunk_size=size, progress=progress, label=label,
+                    on_chunk=on_chunk)
   return jax.tree_util.tree_unflatten(out_tree[0], [out[str(i)] for i in range(len(out))])
 
 
@@ -171,7 +175,8 @@ def _judge(batch: dict, gravity, config: Config, execution: Execution) -> Result
 
 def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=None, gravity=(0.0, 0.0, -9.81), *,
                   mesh: Optional[Mesh] = None, chunk_size: Optional[int] = None, config: Config = Config(),
-                  execution: Execution = Execution(), progress: bool | Progress = False) -> Result:
+                  execution: Execution = Execution(), progress: bool | Progress = False,
+                  on_chunk: Optional[Callable[[int, int, float], None]] = None) -> Result:
   """:func:`capjax.capturability` on the devices of a mesh, chunk by chunk.
 
   Args:
@@ -186,6 +191,7 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
       whole batch in one call.
     progress: ``True`` (a bar on stderr when it is a terminal) or a
       :class:`capjax._progress.Progress` to advance.
+    on_chunk: called as ``on_chunk(start, n_real, seconds)`` after each call.
 
   Returns:
     A :class:`Result` of NumPy arrays with leading dims ``...``, bitwise equal
@@ -221,8 +227,8 @@ def label_sharded(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   if gravity.ndim > 1:
     flat_batch["gravity"], gravity = flat(gravity, (3,)), None
   res = map_sharded(_judge, flat_batch, gravity, engine_chunk=execution.chunk(dtype, k, flywheel=config.flywheel),
-                    mesh=mesh, chunk_size=chunk_size, progress=progress, label="capturability", config=config,
-                    execution=execution)
+                    mesh=mesh, chunk_size=chunk_size, progress=progress, label="capturability", on_chunk=on_chunk,
+                    config=config, execution=execution)
   return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
 
 
