@@ -186,24 +186,23 @@ def speed_margin_scores(state, fell, gravity=(0.0, 0.0, -9.81), *, config=None, 
     (the rates and AUC are ``None`` when ``fell`` has one class only).
   """
   import jax
-  import jax.numpy as jnp
 
+  from capjax.batching import map_chunked
   from capjax.speed_margin import speed_margin
   from capjax.types import Config
   config = Config() if config is None else config
-  n = int(np.shape(state.com)[0])
-  margins, evals = [], []
-  for i in range(0, n, chunk):
-    idx = np.minimum(np.arange(i, i + chunk), n - 1)
-    part = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx], state)
-    r = speed_margin(part, gravity=gravity, config=config)
-    real = min(chunk, n - i)
-    margins.append(np.asarray(r.margin)[:real])
-    evals.append(np.asarray(r.n_evaluations)[:real])
-  m = np.concatenate(margins)
+  leaves, tree = jax.tree_util.tree_flatten(state)
+
+  def judge(**arrays):
+    r = speed_margin(jax.tree_util.tree_unflatten(tree, [arrays[str(i)] for i in range(len(leaves))]),
+                     gravity=gravity, config=config)
+    return {"margin": r.margin, "n_evaluations": r.n_evaluations}
+
+  res = map_chunked(judge, {str(i): np.asarray(x) for i, x in enumerate(leaves)}, chunk_size=chunk, pad_small=True)
+  m = res["margin"]
   f = np.asarray(fell, bool)
   out = {"margin": m, "auc": None, "false_alarm_at_0": None, "detection_at_0": None,
-         "mean_evaluations": float(np.concatenate(evals).mean())}
+         "mean_evaluations": float(res["n_evaluations"].mean())}
   if 0 < f.sum() < f.size:
     c = roc(m, f)
     out.update(auc=auc(c), false_alarm_at_0=c.at_zero[0], detection_at_0=c.at_zero[1])
