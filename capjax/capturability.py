@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from capjax import _loop, replay, simplex, verdict
 from capjax._chunks import map_chunks
-from capjax._inputs import as_array as _array, check_values as _check_values, checked, dtype_of as _dtype
+from capjax._inputs import checked
 from capjax._inputs import invalid as _invalid
 from capjax._stage import Ctx, batched_init
 from capjax.execution import Execution
