@@ -3,19 +3,10 @@
 import os
 from pathlib import Path
 
-# XLA:CPU compiles the suite's programs with LLVM's optimizer off unless the caller's XLA_FLAGS says otherwise
-# (subprocesses inherit it). Most of the suite's time is compilation, of small batches: at level 0 a two-contact
-# engine of 512 states compiled in 5.95 s instead of 11.68 s and ran in 0.31 s instead of 0.07 s (scripts/
-# compile_time.py, 2-core AMD EPYC, 2026-12-22). Benchmarks, scripts and users keep XLA's default level.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
-# The suite keeps XLA's thunks for the engine's loops (capjax/_cpu_flags.py, and chunks of 1,024 on the CPU): at
-# optimizer level 0 one function per loop and the thunks round differently, and the suite's tie-sensitive
-# comparisons of two programs (the kernels against the XLA loops: pivot counts on 93.5% instead of 99% of
-# pushed states) were calibrated with thunks. tests/test_cpu_flags.py runs the option in fresh processes at
-# XLA's default level, where it changes no result bit.
-os.environ.setdefault("CAPJAX_CPU_FLAGS", "0")
+# The suite runs what users get: XLA's default flags (no optimizer level of its own, no small-loop option: a test
+# that wants the option runs it in a fresh process, tests/test_cpu_flags.py). capjax.cli.main() sets the option
+# and the CPU device count in os.environ, as a program of its own does: _restore_environment puts the environment
+# back after each test, so a test that ran it leaves nothing to the next one (or its subprocesses).
 
 import jax  # noqa: E402
 
@@ -28,7 +19,8 @@ os.environ["CAPJAX_COMPILE_CACHE"] = "none"
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-TESTDATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata" / "capturability_cases.npz"
+#: The outside test data (tests/data/README.md: 400 states labelled by an independent method).
+TESTDATA = Path(__file__).resolve().parent / "data" / "capturability_cases.npz"
 SETTINGS = {"s2c": (2, True), "s2": (2, False), "s3": (3, False), "s4": (4, False)}
 
 #: States per setting in the engine-vs-oracle comparison (the acceptance bar is 2000).
@@ -42,12 +34,6 @@ def testdata():
   return dict(np.load(TESTDATA))
 
 
-# CI's crash fallback (.ci/run) reruns only the tests a crashed worker (or a
-# crashed run) did not finish: with CAPJAX_TEST_PROGRESS set, every collected,
-# crashed and finished test is appended to that file as it happens.
-_PROGRESS = os.environ.get("CAPJAX_TEST_PROGRESS")
-
-
 # The costliest test files first (by compile time per file, measured with
 # CAPJAX_TEST_COMPILE_LOG on the project's 2-core AMD EPYC): CI runs them with ``-n 2 --dist loadfile``, one file
 # per worker at a time, so a heavy file drawn last would leave the other worker
@@ -55,9 +41,9 @@ _PROGRESS = os.environ.get("CAPJAX_TEST_PROGRESS")
 # default hand out the files with the most tests first (the 201 cheap ones of
 # test_simplex.py, and test_gradients.py's 11 among the last): pytest_configure
 # turns that off.
-HEAVY_FIRST = ("test_gradients.py", "test_balance.py", "test_capturability.py", "test_api.py", "test_kernel_loop.py",
-               "test_paper_experiment.py", "test_notebooks.py", "test_cli.py", "test_stress.py",
-               "test_paper_analysis.py", "test_mjx.py", "test_degenerate.py", "test_rl.py")
+HEAVY_FIRST = ("test_capturability.py", "test_speed_margin.py", "test_gradients.py", "test_baselines.py", "test_api.py",
+               "test_cpu_flags.py", "test_mjx.py", "test_balance.py", "test_simplex.py", "test_studies.py",
+               "test_degenerate.py", "test_stress.py", "test_notebooks.py", "test_rl.py", "test_cli.py")
 
 
 def pytest_configure(config):
@@ -65,52 +51,91 @@ def pytest_configure(config):
     config.option.loadscopereorder = False
 
 
-#: Tests left out of CI's run (README: ``-m "not extended"``; ``pytest -m extended`` runs them):
-#: the costliest whose ground another test of the CI run covers. The numbers are each test's
-#: seconds of XLA compilation (CAPJAX_TEST_COMPILE_LOG, 2-core AMD EPYC, in a trial run with
-#: XLA's LLVM optimizer off; at the default level compiling takes longer), 1,001 s in all; in
-#: parentheses what stays. The whole suite ran past CI's 90 minutes.
+#: Tests left out of CI's run (README: ``-m "not extended"``; ``pytest -m extended`` runs them). CI keeps every
+#: module's contract in the shipped configuration: the engine against the oracle and the outside data in every
+#: setting and both dtypes, derivatives against finite differences, bad input, the baselines, the MJX bridge,
+#: the RL terms, the command line and the quickstart notebook. Left out are the same checks again in more
+#: settings, sizes or dtypes, the Pallas kernels' equality runs beyond one per dtype (interpreted on the CPU),
+#: and the end-to-end pipelines whose parts CI tests one by one. A key names a whole file or one test; its value
+#: says what covers that ground in CI.
 EXTENDED = {
-    # 80-100 s each (the 2-contact settings stay, s2c and s2 sharing their compilations)
-    "test_gradients.py::test_directional_derivatives_match_central_differences[s3]",
-    "test_gradients.py::test_directional_derivatives_match_central_differences[s4]",
-    "test_gradients.py::test_c32_derivatives_match_central_differences[s3]",
-    "test_gradients.py::test_c32_derivatives_match_central_differences[s4]",
-    # 91 s, 63 s (the analysis variants' QPs vs Clarabel, test_paper_analysis's trials; the trial loop's other tests)
-    "test_balance.py::test_straight_path_and_zero_angular_momentum_trials_keep_their_constraint",
-    "test_balance.py::test_a_qp_left_unsolved_step_after_step_ends_the_trial",
-    # 98 s, 67 s (test_degenerate's duplicated contacts, test_api's masked contacts and mass)
-    "test_properties.py::test_permutation_and_masked_or_duplicate_contacts",
-    "test_properties.py::test_mass_scaling",
-    # 40 s, 50 s (the 2-contact settings)
-    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s3]",
-    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s4]",
-    # 53 s, 39 s (the 2-contact settings)
-    "test_capturability.py::test_flywheel_agrees_with_reference[s3-10.0]",
-    "test_capturability.py::test_flywheel_agrees_with_reference[s4-60.0]",
-    # 42 s ([s2c]), 37 s (the plain and batch solves), 45 s (test_api's one compilation per shape)
-    "test_api.py::test_grad_of_margin_matches_finite_differences[s3]",
-    "test_qp.py::test_warm_start_converges_faster_and_to_the_same_point",
-    "test_degenerate.py::test_verdict_does_not_depend_on_the_batch_size",
-    # Added 2026-12-22, when CI's run of the rest passed its 5,400 s (5,239 s on the 2-core AMD EPYC); each
-    # test's whole seconds in that day's suite run with XLA's optimizer off (see above), 873 s in all.
-    # 195 s (test_cli's humanoid job and notebook 03 label MJX rollouts end to end; test_mjx's keyframe and
-    # rest-state tests cover every scene's contacts)
-    "test_mjx.py::test_every_scene_short_rollout_labelled",
-    # 161 s (test_balance's paused run: the same checkpoints resumed to the uninterrupted result; the parts merge)
-    "test_paper_experiment.py::test_a_paused_run_resumes_on_the_same_command",
-    # 102 s, 98 s, 78 s (the 2-contact settings; membership: s2)
-    "test_baselines.py::test_support_polygon_distances_match_reference_polygon[s3]",
-    "test_baselines.py::test_support_polygon_distances_match_reference_polygon[s4]",
-    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s2c]",
-    # 32 s, 40 s, 30 s (float64 at both block sizes on every case; float32 on the hanging states and random2-4)
-    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-random4-1]",
-    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-pushed-1]",
-    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-random2-1]",
-    # 73 s ([float64]; float32 against the oracle: test_capturability)
-    "test_cli.py::test_label_matches_direct_call[float32]",
-    # 64 s (test_balance's paused run queues 5 states through 4 lanes)
-    "test_balance.py::test_queued_trials_match_one_batch",
+    # end-to-end pipelines (the trial loop, the QP, the margins and the summaries: test_balance, test_metrics)
+    "test_paper_analysis.py": "the analysis variants' trials (test_balance's variant QPs)",
+    "test_paper_experiment.py": "the experiment end to end (test_balance's trials, test_metrics)",
+    "test_notebooks.py::test_notebook_runs[02_geometry]": "test_plot",
+    "test_notebooks.py::test_notebook_runs[03_mjx_labelling]": "test_mjx's rollout labelling",
+    "test_notebooks.py::test_notebook_runs[04_gradients]": "test_gradients, test_studies",
+    "test_cli.py::test_label_humanoid_tiny": "test_cli's direct-call equality, test_mjx's rollout labelling",
+    "test_cli.py::test_compile_cache_is_written_and_reused": "test_cli's other jobs",
+    "test_cli.py::test_label_matches_direct_call[float32]": "[float64]; float32 against the oracle: test_capturability",
+    "test_rl.py::test_tiny_training_end_to_end": "the wrapper under jit and vmap, the reward's gradient",
+    "test_rl.py::test_push_recovery_reset_matches_mujoco": "test_mjx's pushes",
+    "test_mjx.py::test_every_scene_short_rollout_labelled": "the keyframe and rest-state tests",
+    "test_mjx.py::test_scene_keyframes_touch": "the rest states of every scene",
+    "test_sharding.py::test_sharded_equals_one_device": "one device equals capturability",
+    "test_sharding.py::test_rollout_sharded_equals_one_device": "one device equals capturability",
+    "test_balance.py::test_small_push_recovers_and_a_weak_robot_falls": "the controller's QP against Clarabel",
+    "test_balance.py::test_a_paused_run_resumes_to_the_uninterrupted_result": "the QP, the dynamics terms",
+    "test_balance.py::test_switched_off_limits_make_a_weak_robot_feasible": "the QP against Clarabel",
+    "test_balance.py::test_straight_path_and_zero_angular_momentum_trials_keep_their_constraint": "the variant QPs",
+    "test_balance.py::test_a_qp_left_unsolved_step_after_step_ends_the_trial": "test_qp's iteration cap",
+    "test_balance.py::test_queued_trials_match_one_batch": "the QP, the dynamics terms",
+    "test_qp.py::test_warm_start_converges_faster_and_to_the_same_point": "the plain solves against Clarabel",
+    "test_qp.py::test_a_control_loops_plan_matches_the_plain_warm_started_solve": "the plain solves against Clarabel",
+    "test_qp.py::test_batch_solve_gathers_hard_lanes_and_matches_the_plain_solve": "the plain solves",
+    # the engine's checks again in more settings (the 2-contact settings stay)
+    "test_gradients.py::test_directional_derivatives_match_central_differences[s3]": "[s2c], [s2]",
+    "test_gradients.py::test_directional_derivatives_match_central_differences[s4]": "[s2c], [s2]",
+    "test_gradients.py::test_c32_derivatives_match_central_differences[s2c]": "[s2]",
+    "test_gradients.py::test_c32_derivatives_match_central_differences[s3]": "[s2]",
+    "test_gradients.py::test_c32_derivatives_match_central_differences[s4]": "[s2]",
+    "test_gradients.py::test_c33_restart_derivatives_match_central_differences": "the C3.3 closed form",
+    "test_api.py::test_grad_of_margin_matches_finite_differences[s3]": "[s2c]",
+    "test_properties.py::test_permutation_and_masked_or_duplicate_contacts": "test_degenerate, test_api",
+    "test_properties.py::test_mass_scaling": "test_api's mass",
+    "test_degenerate.py::test_verdict_does_not_depend_on_the_batch_size": "test_api's one compilation per shape",
+    "test_capturability.py::test_flywheel_agrees_with_reference[s2-60.0]": "[s2c-10.0]",
+    "test_capturability.py::test_flywheel_agrees_with_reference[s3-10.0]": "[s2c-10.0]",
+    "test_capturability.py::test_flywheel_agrees_with_reference[s4-60.0]": "[s2c-10.0]",
+    "test_capturability.py::test_flywheel_gradients_are_finite_and_it_needs_the_mass": "test_gradients",
+    "test_capturability.py::test_walk_start_loop_changes_no_result[120]": "[12]",
+    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s2c]": "none: [s2] and distances",
+    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s3]": "the distances [s2]",
+    "test_baselines.py::test_support_polygon_membership_matches_robustness_lp[s4]": "the distances [s2]",
+    "test_baselines.py::test_support_polygon_distances_match_reference_polygon[s2c]": "[s2]",
+    "test_baselines.py::test_support_polygon_distances_match_reference_polygon[s3]": "[s2]",
+    "test_baselines.py::test_support_polygon_distances_match_reference_polygon[s4]": "[s2]",
+    "test_baselines.py::test_degenerate_stances_are_finite_and_documented[float32]": "[float64]",
+    "test_baselines.py::test_convex_hull_margin_matches_scipy_on_10000_stances": "the coplanar hull, the CP",
+    "test_degenerate.py::test_degenerate_matches_oracle[single_point-float32]": "float64",
+    "test_degenerate.py::test_degenerate_matches_oracle[collinear_points-float32]": "float64",
+    "test_degenerate.py::test_degenerate_matches_oracle[handle_force_closure-float32]": "float64",
+    "test_degenerate.py::test_degenerate_matches_oracle[walls_only-float32]": "float64",
+    "test_degenerate.py::test_degenerate_matches_oracle[duplicated_contacts-float32]": "float64",
+    "test_degenerate.py::test_degenerate_matches_oracle[single_point_above-float32]": "float64",
+    "test_speed_margin.py::test_float32_agrees_in_sign_with_float32_labels": "float64's sign on every setting",
+    "test_studies.py::test_worst_push_against_sampled_directions": "max_push's bracket",
+    "test_studies.py::test_optimize_contact_improves_and_matches_grid": "max_push's bracket, the gradients",
+    # sizes: the chunking and the compaction at CI's sizes stay
+    "test_stress.py::test_gradient_over_several_chunks_runs": "test_gradients",
+    "test_stress.py::test_garbage_at_batch_1e5_stays_finite": "bad gravity and bad input per state",
+    "test_stress.py::test_chunks_bound_device_memory": "the compaction tests",
+    # the Pallas kernels, interpreted on the CPU (one equality run per dtype and the lowering stay)
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float64-random2-1]": "[float64-pushed-1]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float64-random2-4]": "[float64-pushed-1]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float64-random4-1]": "[float64-pushed-1]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float64-hanging-1]": "[float64-pushed-1]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float64-hanging-4]": "[float64-pushed-1]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-random2-1]": "[float32-hanging-4]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-random2-4]": "[float32-hanging-4]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-random4-1]": "[float32-hanging-4]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-pushed-1]": "[float32-hanging-4]",
+    "test_kernel_loop.py::test_engine_kernels_equal_the_xla_loops[float32-hanging-1]": "[float32-hanging-4]",
+    "test_kernel_loop.py::test_kernel_gradients_equal_the_xla_loops": "the replay's gradients (test_gradients)",
+    "test_kernel_loop.py::test_kernel_loops_under_vmap": "the loop runtime under vmap",
+    "test_kernel_loop.py::test_engine_kernels_lower_to_triton[float32]": "[float64]",
+    "test_kernel_loop.py::test_flywheel_states_use_xla_loops": "the flywheel against the oracle",
+    "test_bench.py::test_the_tableau_and_highs_solve_the_same_lp": "test_simplex against HiGHS",
 }
 
 
@@ -118,14 +143,9 @@ def pytest_collection_modifyitems(session, config, items):
   rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
   items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within a file kept
   for item in items:
-    if item.nodeid.split("/")[-1] in EXTENDED:
+    node = item.nodeid.split("/")[-1]
+    if node in EXTENDED or node.split("::")[0] in EXTENDED:
       item.add_marker(pytest.mark.extended)
-
-
-def pytest_collection_finish(session):
-  if _PROGRESS:
-    with open(_PROGRESS, "a") as f:
-      f.writelines(f"collected {item.nodeid}\n" for item in session.items)
 
 
 #: Memory mappings of this process past which a finished test clears JAX's caches (see below).
@@ -183,16 +203,14 @@ def pytest_runtest_protocol(item, nextitem):
       f.write(f"{item.nodeid} {_compile_time[0] - start[0]:.2f} {_compile_time[1] - start[1]}\n")
 
 
-def pytest_runtest_logreport(report):
-  if not _PROGRESS:
-    return
-  with open(_PROGRESS, "a") as f:
-    if report.failed:
-      # pytest-xdist reports a test whose worker died with when="???" (and runs it
-      # again in the replacement worker): a crash, not a failure of the test.
-      f.write(f"{'crashed' if report.when == '???' else 'failed'} {report.nodeid}\n")
-    if report.when == "teardown":
-      f.write(f"done {report.nodeid}\n")
+@pytest.fixture(autouse=True)
+def _restore_environment():
+  """Puts ``os.environ`` back as it was before the test (``capjax.cli.main`` edits ``XLA_FLAGS``)."""
+  before = dict(os.environ)
+  yield
+  if dict(os.environ) != before:
+    os.environ.clear()
+    os.environ.update(before)
 
 
 def load_script(name: str):

@@ -2,7 +2,7 @@
 
 Three kinds of evidence, none of which can pass by accident:
 
-* the 400 labelled states of shared/testdata (an outside method: cdd
+* the 400 labelled states of tests/data (an outside method: cdd
   H-representation + DOP853 integration);
 * hand-made scenes with closed-form answers (flat-ground LIPM, tilted
   friction cones, hanging CoM, vertical motion), one per status of the
@@ -33,7 +33,7 @@ from capjax.reference import (
 )
 
 G = 9.81
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata" / "capturability_cases.npz"
+DATA = Path(__file__).resolve().parent / "data" / "capturability_cases.npz"
 SETTINGS = ("s2c", "s2", "s3", "s4")
 CASE_TO_STATUS = {"C1": "C1", "C2": "C2", "C3.1": "C3.1", "C3.3": "C3.3",
                   "unbounded-decel": "UNBOUNDED_DECELERATION"}
@@ -66,7 +66,7 @@ def lipm(x0, d, mu=1.0, h=1.0, x1=0.0, x2=0.2, **kw):
 
 def load_data():
     if not DATA.exists():
-        pytest.skip(f"test data not found at {DATA} (shared/ must sit beside the repository)")
+        pytest.skip(f"test data not found at {DATA}")
     return np.load(DATA)
 
 

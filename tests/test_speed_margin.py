@@ -20,7 +20,7 @@ import pytest
 import capjax
 from capjax.speed_margin import SpeedMarginStatus, default_tol
 
-TESTDATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata" / "capturability_cases.npz"
+TESTDATA = Path(__file__).resolve().parent / "data" / "capturability_cases.npz"
 SETTINGS = ("s2c", "s2", "s3", "s4")
 K = 16  # contact slots of every padded stance
 PER_SETTING = 500

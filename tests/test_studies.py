@@ -17,7 +17,7 @@ import capjax
 from capjax import Status, studies
 from capjax.studies import PushStatus
 
-TESTDATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata" / "capturability_cases.npz"
+TESTDATA = Path(__file__).resolve().parent / "data" / "capturability_cases.npz"
 
 N = 200  # states of the max-push checks; also the batch of every dense sampling below
 TOL = 1e-6
