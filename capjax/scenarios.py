@@ -10,7 +10,6 @@ size, so it compiles once per ``n_contacts`` (and dtype) whatever ``n``.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
@@ -116,31 +115,12 @@ def random_multi_contact(key, n: int, n_contacts: int, coplanar: bool = False, m
       u = jax.random.uniform(k, (n, per_slot, 3), dtype)
       return pmin[:, None] + u * (pmax - pmin)[:, None]
 
-    def first_static(c, rows):
-      """``(n,)``: the first static one of the candidates ``c`` ``(n, per_slot, 3)`` of stances ``rows``; -1: none."""
-      first, c = np.full(n, -1), np.asarray(c)
-      # Candidate j is judged only where 0..j-1 were not static (half the work on large batches), until
-      # the candidates left fit in one chunk: then all at once.
-      for j in range(per_slot):
-        if not rows.size:
-          break
-        slots = 1 if rows.size * (per_slot - j) > _STATIC_CHUNK else per_slot - j
-        arrays = {k: np.repeat(v[rows], slots, axis=0) for k, v in host.items()}
-        arrays["com"] = c[rows, j:j + slots].reshape(-1, 3)
-        static = _static_chunked(arrays).reshape(-1, slots)
-        hit = static.any(axis=1)
-        first[rows[hit]] = j + np.argmax(static[hit], axis=1)
-        rows = rows[~hit]
-        if slots > 1:
-          break
-      return first
-
     c_try, ok = None, np.zeros(n, bool)
     for _ in range(4):
       k_com, k = jax.random.split(k_com)
       c = sample_com(k)
       # Only stances still without a CoM are judged: the others' picks are never used.
-      first = first_static(c, np.flatnonzero(~ok & ~done))
+      first = _first_static(np.asarray(c), np.flatnonzero(~ok & ~done), host)
       pick = jnp.asarray(np.maximum(first, 0))
       got = first >= 0
       c_pick = c[jnp.arange(n), pick]
@@ -164,6 +144,30 @@ def random_multi_contact(key, n: int, n_contacts: int, coplanar: bool = False, m
     raise RuntimeError(f"could not sample {int((~done).sum())} of {n} stances in {_MAX_ROUNDS} rounds")
   com_vel = jax.random.uniform(key, (n, 3), dtype, -1.0, 1.0)
   return CentroidalState(com=com, com_vel=com_vel, mass=jnp.full((n,), mass, dtype), contacts=contacts)
+
+
+def _first_static(c: np.ndarray, rows: np.ndarray, host: dict) -> np.ndarray:
+  """``(n,)``: the first static one of the CoM candidates ``c`` ``(n, slots, 3)`` of stances ``rows``; -1: none.
+
+  ``host``: the stances' contacts as host arrays (``points``, ``normals``, ``mu``, ``mask``, leading dim ``n``).
+  """
+  n, per_slot = c.shape[:2]
+  first = np.full(n, -1)
+  # Candidate j is judged only where 0..j-1 were not static (half the work on large batches), until
+  # the candidates left fit in one chunk: then all at once.
+  for j in range(per_slot):
+    if not rows.size:
+      break
+    slots = 1 if rows.size * (per_slot - j) > _STATIC_CHUNK else per_slot - j
+    arrays = {k: np.repeat(v[rows], slots, axis=0) for k, v in host.items()}
+    arrays["com"] = c[rows, j:j + slots].reshape(-1, 3)
+    static = _static_chunked(arrays).reshape(-1, slots)
+    hit = static.any(axis=1)
+    first[rows[hit]] = j + np.argmax(static[hit], axis=1)
+    rows = rows[~hit]
+    if slots > 1:
+      break
+  return first
 
 
 def _static_chunked(arrays: dict) -> np.ndarray:

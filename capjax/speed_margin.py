@@ -19,7 +19,7 @@ Same sign as :func:`capjax.capturability`'s label on every state with
 the capturable end ``lo`` (``f`` capturable) and the other end ``hi`` of a
 bracket are then found by Newton steps on ``g = f |f|`` from the known end
 (``g`` is smooth on each side of a C3_1 / C1 crossing, where ``f`` itself goes
-like a square root: :mod:`capjax.studies` explains why), or by steps of 0.25,
+like a square root: :mod:`capjax._push_search` explains why), or by steps of 0.25,
 0.5, 1, ... m/s where no slope is known, bounded by ``s_cap`` above and by the
 zero velocity (``s = -|v|``) below. Inside the bracket, Newton's zero from the
 end that moved last, nudged ``tol / 4`` across (so that a converged model

@@ -124,6 +124,29 @@ def _event(lp, alpha, dalpha, g_norm, target, is_min: bool, ctx: Ctx) -> _Event:
                 c1_now=c1_now, c1_end=c1_end, out=i32(out), kind=i32(kind))
 
 
+def _record_piece(bases, blocks, kinds, basis, n_pieces, move, step, c1_now, block, kind, *, is_min: bool,
+                  pieces: int):
+  """The walk's piece records after one iteration: slot ``n_pieces`` gets the basis, block and kind of a piece.
+
+  ``bases`` (P, m), ``blocks`` (P,), ``kinds`` (P,) hold the pieces integrated so far (``pieces`` or P slots;
+  the last slot is overwritten once they are full); ``move`` says a piece was integrated, ``step`` that an
+  event was evaluated, ``c1_now`` that it ended the walk at the piece's start.
+  """
+  P = pieces or bases.shape[0]
+  slot = (jnp.arange(bases.shape[0]) == jnp.minimum(n_pieces, P - 1)) & move
+  kinds = jnp.where(slot, kind, kinds)
+  if is_min:
+    # C1 at the start of a piece: the last piece's breakpoint is where
+    # ddalpha_min reached 0. That coincidence is common (the pyramid's
+    # generator weights at a corner cancel as the horizontal force does), and
+    # there the end moves like the zero of ddalpha_min, not like the
+    # breakpoint: with the data perturbed either way the walk still ends where
+    # ddalpha_min = 0. The replay follows that zero.
+    last = (jnp.arange(bases.shape[0]) == n_pieces - 1) & step & c1_now & (kinds == PieceEnd.BREAK)
+    kinds = jnp.where(last, PieceEnd.C1, kinds)
+  return (jnp.where(slot[:, None], basis[None, :], bases), jnp.where(slot, block, blocks), kinds)
+
+
 def walk_body(w: Walk, g_norm, target, is_min: bool, ctx: Ctx, primal_only: bool = False) -> Walk:
   """One pivot or one event of a walk; ``target`` caps alpha (``s_min`` for Algorithm 2).
 
@@ -186,22 +209,8 @@ def walk_body(w: Walk, g_norm, target, is_min: bool, ctx: Ctx, primal_only: bool
   ended = jnp.where(end_now, jnp.where(unbounded, End.UNBOUNDED, End.C2), jnp.where(step, ev.out, w.out))
   out = jnp.where(do, w.out, ended)
 
-  def record(bases, blocks, kinds, basis, n_pieces, move, step, c1_now, block, kind):
-    P = ctx.pieces or bases.shape[0]
-    slot = (jnp.arange(bases.shape[0]) == jnp.minimum(n_pieces, P - 1)) & move
-    kinds = jnp.where(slot, kind, kinds)
-    if is_min:
-      # C1 at the start of a piece: the last piece's breakpoint is where
-      # ddalpha_min reached 0. That coincidence is common (the pyramid's
-      # generator weights at a corner cancel as the horizontal force does), and
-      # there the end moves like the zero of ddalpha_min, not like the
-      # breakpoint: with the data perturbed either way the walk still ends where
-      # ddalpha_min = 0. The replay follows that zero.
-      last = (jnp.arange(bases.shape[0]) == n_pieces - 1) & step & c1_now & (kinds == PieceEnd.BREAK)
-      kinds = jnp.where(last, PieceEnd.C1, kinds)
-    return (jnp.where(slot[:, None], basis[None, :], bases), jnp.where(slot, block, blocks), kinds)
-
-  bases, blocks, kinds = when(ctx, step, record, lambda *a: a[:3], w.bases, w.blocks, w.kinds, lp.basis,
+  bases, blocks, kinds = when(ctx, step, functools.partial(_record_piece, is_min=is_min, pieces=ctx.pieces),
+                               lambda *a: a[:3], w.bases, w.blocks, w.kinds, lp.basis,
                                w.n_pieces, move, step, ev.c1_now, ev.block, ev.kind)
   # The pivot (a no-op where not do); a full tableau's waits for the event's reads (simplex.pivot's after).
   lp = apply(ctx, do, lp, r, j, do, after=(ev.beta_n, ev.gamma_n, ev.end))

@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 import capjax  # noqa: E402
 from capjax import scenarios  # noqa: E402
 
-TESTDATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata" / "capturability_cases.npz"
+TESTDATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "capturability_cases.npz"
 SETTINGS = {"s2c": (2, True), "s2": (2, False), "s3": (3, False), "s4": (4, False)}
 N_CASES, N_RANDOM, N_GRAD = 100, 156, 64
 FIELDS = [f.name for f in dataclasses.fields(capjax.Result)]

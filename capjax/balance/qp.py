@@ -28,6 +28,7 @@ from the last control step converges in a few.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from typing import NamedTuple, Optional, Sequence, Tuple
 
@@ -166,6 +167,65 @@ class _State(NamedTuple):
   r_dual: jax.Array
 
 
+def _residuals(S, s: QPSettings, x, z, y, eps=1.0):
+  """OSQP's termination test, in unscaled units, of the scaled problem ``S`` at ``(x, z, y)``.
+
+  Returns ``(r_prim, r_dual, ok, scale_p, scale_d)``: the residuals, whether both are within ``eps`` times the
+  tolerances, and the norms they are relative to.
+  """
+  Ax, Px, Aty = S.A @ x, S.P @ x, S.A.T @ y
+  r_prim = jnp.max(jnp.abs((Ax - z) / S.E))
+  r_dual = jnp.max(jnp.abs((Px + S.q + Aty) / S.D)) / S.c
+  scale_p = jnp.maximum(jnp.max(jnp.abs(Ax / S.E)), jnp.max(jnp.abs(z / S.E)))
+  scale_d = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(Px / S.D)), jnp.max(jnp.abs(Aty / S.D))),
+                        jnp.max(jnp.abs(S.q / S.D))) / S.c
+  ok = (r_prim <= eps * (s.eps_abs + s.eps_rel * scale_p)) & (r_dual <= eps * (s.eps_abs + s.eps_rel * scale_d))
+  return r_prim, r_dual, ok, scale_p, scale_d
+
+
+def _admm_block(S, s: QPSettings, rho_w, l, u, st: "_State", eps) -> "_State":
+  """``s.check_every`` ADMM iterations on the scaled problem ``S`` from ``st``, then the termination tests.
+
+  ``rho_w`` ``(m,)``: each row's factor on ``rho`` (equality rows are stiffer); ``l``, ``u`` ``(m,)``: the
+  unscaled bounds, for the infeasibility certificate. Returns the new state with its status and adapted rho.
+  """
+  eye = jnp.eye(S.P.shape[0], dtype=S.P.dtype)
+  rho_v = st.rho * rho_w
+  K = S.P + s.sigma * eye + S.A.T @ (rho_v[:, None] * S.A)
+  # The explicit inverse, once per block, so that the iterations are
+  # matrix-vector products; K is well conditioned (sigma and rho regularize
+  # it), unlike the polish's matrix.
+  K_inv = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(K), True), eye)
+  solve = lambda b: K_inv @ b
+
+  def it(_, c):
+    x, z, y, y_prev = c
+    x_t = solve(s.sigma * x - S.q + S.A.T @ (rho_v * z - y))
+    z_t = S.A @ x_t
+    x_n = s.alpha * x_t + (1 - s.alpha) * x
+    z_r = s.alpha * z_t + (1 - s.alpha) * z
+    z_n = jnp.clip(z_r + y / rho_v, S.l, S.u)
+    y_n = y + rho_v * (z_r - z_n)
+    return x_n, z_n, y_n, y
+
+  x, z, y, y_prev = jax.lax.fori_loop(0, s.check_every, it, (st.x, st.z, st.y, st.y))
+  r_prim, r_dual, ok, scale_p, scale_d = _residuals(S, s, x, z, y, eps)
+  # Primal infeasibility (OSQP Sec. 3.4), on the last change of y, unscaled.
+  dy = (y - y_prev) * S.E
+  ndy = jnp.max(jnp.abs(dy))
+  At_dy = jnp.max(jnp.abs((S.A.T @ (y - y_prev)) / S.D))
+  bound = jnp.sum(u * jnp.maximum(dy, 0.0) + l * jnp.minimum(dy, 0.0))
+  pinf = (ndy > 0) & (At_dy <= s.eps_pinf * ndy) & (bound <= -s.eps_pinf * ndy)
+  status = jnp.where(ok, QPStatus.SOLVED, jnp.where(pinf, QPStatus.PRIMAL_INFEASIBLE, QPStatus.MAX_STEPS))
+  # Adaptive rho (OSQP Sec. 5.2): balance the normalized residuals.
+  ratio = jnp.sqrt((r_prim / jnp.maximum(scale_p, 1e-12)) / jnp.maximum(r_dual / jnp.maximum(scale_d, 1e-12), 1e-12))
+  ratio = jnp.where(jnp.isfinite(ratio) & (ratio > 0), ratio, 1.0)
+  rho_new = jnp.clip(st.rho * ratio, 1e-6, 1e6)
+  change = (ratio > s.adaptive_rho_tolerance) | (ratio < 1.0 / s.adaptive_rho_tolerance)
+  return _State(x=x, z=z, y=y, rho=jnp.where(change, rho_new, st.rho), k=st.k + s.check_every,
+                status=status.astype(jnp.int32), done=ok | pinf, r_prim=r_prim, r_dual=r_dual)
+
+
 def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Optional[QPSolution] = None) -> QPSolution:
   """Solves one dense QP; see the module docstring. ``vmap`` for a batch.
 
@@ -192,54 +252,8 @@ def solve_qp(P, q, A, l, u, *, settings: QPSettings = QPSettings(), init: Option
   else:
     x0, y0, rho0 = init.x / S.D, init.y * S.c / S.E, jnp.asarray(init.rho, dt)
   z0 = jnp.clip(S.A @ x0, S.l, S.u)
-  eye = jnp.eye(n, dtype=dt)
-
-  def residuals(x, z, y, eps=1.0):
-    # OSQP's termination test, in unscaled units.
-    Ax, Px, Aty = S.A @ x, S.P @ x, S.A.T @ y
-    r_prim = jnp.max(jnp.abs((Ax - z) / S.E))
-    r_dual = jnp.max(jnp.abs((Px + S.q + Aty) / S.D)) / S.c
-    scale_p = jnp.maximum(jnp.max(jnp.abs(Ax / S.E)), jnp.max(jnp.abs(z / S.E)))
-    scale_d = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(Px / S.D)), jnp.max(jnp.abs(Aty / S.D))),
-                          jnp.max(jnp.abs(S.q / S.D))) / S.c
-    ok = (r_prim <= eps * (s.eps_abs + s.eps_rel * scale_p)) & (r_dual <= eps * (s.eps_abs + s.eps_rel * scale_d))
-    return r_prim, r_dual, ok, scale_p, scale_d
-
-  def block(st: _State, eps) -> _State:
-    rho_v = st.rho * rho_w
-    K = S.P + s.sigma * eye + S.A.T @ (rho_v[:, None] * S.A)
-    # The explicit inverse, once per block, so that the iterations are
-    # matrix-vector products; K is well conditioned (sigma and rho regularize
-    # it), unlike the polish's matrix.
-    K_inv = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(K), True), eye)
-    solve = lambda b: K_inv @ b
-
-    def it(_, c):
-      x, z, y, y_prev = c
-      x_t = solve(s.sigma * x - S.q + S.A.T @ (rho_v * z - y))
-      z_t = S.A @ x_t
-      x_n = s.alpha * x_t + (1 - s.alpha) * x
-      z_r = s.alpha * z_t + (1 - s.alpha) * z
-      z_n = jnp.clip(z_r + y / rho_v, S.l, S.u)
-      y_n = y + rho_v * (z_r - z_n)
-      return x_n, z_n, y_n, y
-
-    x, z, y, y_prev = jax.lax.fori_loop(0, s.check_every, it, (st.x, st.z, st.y, st.y))
-    r_prim, r_dual, ok, scale_p, scale_d = residuals(x, z, y, eps)
-    # Primal infeasibility (OSQP Sec. 3.4), on the last change of y, unscaled.
-    dy = (y - y_prev) * S.E
-    ndy = jnp.max(jnp.abs(dy))
-    At_dy = jnp.max(jnp.abs((S.A.T @ (y - y_prev)) / S.D))
-    bound = jnp.sum(u * jnp.maximum(dy, 0.0) + l * jnp.minimum(dy, 0.0))
-    pinf = (ndy > 0) & (At_dy <= s.eps_pinf * ndy) & (bound <= -s.eps_pinf * ndy)
-    status = jnp.where(ok, QPStatus.SOLVED, jnp.where(pinf, QPStatus.PRIMAL_INFEASIBLE, QPStatus.MAX_STEPS))
-    # Adaptive rho (OSQP Sec. 5.2): balance the normalized residuals.
-    ratio = jnp.sqrt((r_prim / jnp.maximum(scale_p, 1e-12)) / jnp.maximum(r_dual / jnp.maximum(scale_d, 1e-12), 1e-12))
-    ratio = jnp.where(jnp.isfinite(ratio) & (ratio > 0), ratio, 1.0)
-    rho_new = jnp.clip(st.rho * ratio, 1e-6, 1e6)
-    change = (ratio > s.adaptive_rho_tolerance) | (ratio < 1.0 / s.adaptive_rho_tolerance)
-    return _State(x=x, z=z, y=y, rho=jnp.where(change, rho_new, st.rho), k=st.k + s.check_every,
-                  status=status.astype(jnp.int32), done=ok | pinf, r_prim=r_prim, r_dual=r_dual)
+  residuals = functools.partial(_residuals, S, s)
+  block = functools.partial(_admm_block, S, s, rho_w, l, u)
 
   st0 = _State(x=x0, z=z0, y=y0, rho=rho0, k=jnp.zeros((), jnp.int32), status=jnp.int32(QPStatus.MAX_STEPS),
                done=jnp.zeros((), bool), r_prim=jnp.full((), jnp.inf, dt), r_dual=jnp.full((), jnp.inf, dt))

@@ -374,6 +374,40 @@ def _load_checkpoint(path: Path, fingerprint: str, template_fn):
     return trial, lane_state, lane_variant, pending, out, f["ran"].copy(), float(f["seconds"])
 
 
+def _collect_ended(host, lane_state, lane_variant, out, ran, pending, V: int) -> None:
+  """Moves the summaries of the trials that ended in this chunk from their lanes to ``out`` and ``ran``.
+
+  ``host``: the chunk's per-lane summaries (``(S,)`` per field of ``_SUMMARY``); ``lane_state`` ``(S,)`` (the
+  state in each lane, -1 for none) and ``lane_variant`` ``(S,)``; ``out[k]`` and ``ran`` ``(V, B)``. An ended
+  lane is freed (its ``lane_state`` set to -1); with ``pending`` (chained variants), a trial that did not recover
+  is queued again with the next variant. Updates the arrays and the queue in place.
+  """
+  ended = (lane_state >= 0) & (host["outcome"] != Outcome.RUNNING)
+  for lane in np.nonzero(ended)[0]:
+    i, j = lane_state[lane], lane_variant[lane]
+    for k, _ in _SUMMARY:
+      out[k][j, i] = host[k][lane]
+    ran[j, i] = True
+    if pending is not None and host["outcome"][lane] != Outcome.RECOVERED and j + 1 < V:
+      pending.append((i, j + 1))
+    lane_state[lane] = -1
+
+
+def _shrink(trial, lane_state, lane_variant):
+  """The running lanes packed into the smallest batch of :func:`_bucket` that holds them.
+
+  Returns ``(trial, lane_state, lane_variant)`` of that size; the padding lanes are copies of a running trial,
+  marked ended, with ``lane_state`` -1.
+  """
+  keep = np.nonzero(lane_state >= 0)[0]
+  size = _bucket(keep.size)
+  sel = np.concatenate([keep, np.repeat(keep[-1:] if keep.size else [0], size - keep.size)])
+  trial = jax.tree_util.tree_map(lambda x: x[sel], trial)
+  lane_state = np.concatenate([lane_state[keep], np.full(size - keep.size, -1)])
+  lane_variant = np.concatenate([lane_variant[keep], np.zeros(size - keep.size, int)])
+  return _mark_empty(trial, jnp.asarray(lane_state < 0)), lane_state, lane_variant
+
+
 def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress, dtype, program, chain: bool,
                slots: Optional[int], checkpoint: Optional[Union[str, Path]] = None,
                pause_after: Optional[float] = None):
@@ -455,16 +489,7 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
     chunks += 1
     # Only the per-trial summaries come to the host, not the QP warm starts.
     host = {k: np.asarray(getattr(trial, k)) for k, _ in _SUMMARY}
-    busy = lane_state >= 0
-    ended = busy & (host["outcome"] != Outcome.RUNNING)
-    for lane in np.nonzero(ended)[0]:
-      i, j = lane_state[lane], lane_variant[lane]
-      for k, _ in _SUMMARY:
-        out[k][j, i] = host[k][lane]
-      ran[j, i] = True
-      if chain and host["outcome"][lane] != Outcome.RECOVERED and j + 1 < V:
-        pending.append((i, j + 1))
-      lane_state[lane] = -1
+    _collect_ended(host, lane_state, lane_variant, out, ran, pending if chain else None, V)
     if progress:
       progress(f"{int(ran.sum())} trials ended, {len(pending)} queued, {int((lane_state >= 0).sum())} running "
                f"in {S} lanes, {time.perf_counter() - t0:.0f} s wall")
@@ -472,15 +497,8 @@ def _run_queue(model, robot, qpos, qvel, variants, settings: Settings, progress,
     if pending:
       trial = fill(trial, free)
     elif (lane_state >= 0).sum() <= S // 4 and S > _bucket(1):
-      keep = np.nonzero(lane_state >= 0)[0]
-      size = _bucket(keep.size)
-      sel = np.concatenate([keep, np.repeat(keep[-1:] if keep.size else [0], size - keep.size)])
-      trial = jax.tree_util.tree_map(lambda x: x[sel], trial)
-      lane_state = np.concatenate([lane_state[keep], np.full(size - keep.size, -1)])
-      lane_variant = np.concatenate([lane_variant[keep], np.zeros(size - keep.size, int)])
-      S = size
-      # Padding lanes are copies of running trials: mark them ended.
-      trial = _mark_empty(trial, jnp.asarray(lane_state < 0))
+      trial, lane_state, lane_variant = _shrink(trial, lane_state, lane_variant)
+      S = lane_state.size
   if checkpoint is not None and checkpoint.exists():
     checkpoint.unlink()  # the run is complete: a later call starts afresh
   return out, ran, before + time.perf_counter() - t0

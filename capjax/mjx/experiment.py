@@ -25,17 +25,19 @@ forever: every worker thread idle, the main thread in ``block_until_ready``
 CPU backend, avoids it, and one pinned process was no slower per rollout than an
 unpinned one there. Use several processes to use several cores
 (``scripts/mjx_experiment.py`` does).
+
+The experiment's types are in :mod:`capjax.mjx._experiment_data`, its summary
+in :mod:`capjax.mjx._experiment_summary`, its figures and files in
+:mod:`capjax.mjx._experiment_files`; this module runs it (and times it) and
+re-exports them.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.util
-import json
 import os
 import time
-from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -44,132 +46,39 @@ import numpy as np
 from mujoco import mjx
 
 import capjax
-from capjax import baselines as cp_baselines
-from capjax import metrics
 from capjax._progress import Progress
 from capjax.mjx import rollout, scenes
-from capjax.types import Config, Status
+from capjax.mjx._experiment_data import ARRAY_DOCS, PREDICTOR_TITLES, PREDICTORS, Experiment, Settings, Timing
+from capjax.mjx._experiment_files import plot_lead_times, plot_margins, plot_roc_t0, readme_text, write_outputs
+from capjax.mjx._experiment_summary import (add_speed_margin, height_lead_times, lead_times, push_states, summarize,
+                                            summary_text, t0_margins)
+from capjax.types import Config
 
-#: Names of the three margins compared (the summary's keys), in table order.
-PREDICTORS = ("capjax", "cp_convex_hull", "cp_support_polygon")
-
-#: Legend titles of :data:`PREDICTORS`.
-PREDICTOR_TITLES = {"capjax": "capjax", "cp_convex_hull": "CP convex hull",
-                    "cp_support_polygon": "CP support polygon", "speed_margin": "speed margin"}
-
-
-# ---------------------------------------------------------------------------
-# Settings and results
-# ---------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class Settings:
-  """Everything that defines one experiment (JSON-serializable).
-
-  Attributes:
-    scene: one of :data:`capjax.mjx.SCENES`.
-    n_rollouts: number of pushes.
-    push_range: ``(min, max)`` CoM speed right after the push [m/s]; drawn uniformly,
-      then shrunk where a joint would exceed its velocity limit.
-    duration: simulated time after the push [s].
-    seed: PRNG seed of the pushes (the same seed gives the same pushes whatever ``batch``).
-    record_every: record (and label) one state every this many steps of 2 ms.
-    batch: rollouts per compiled call (the last call is padded).
-    max_contacts: contact capacity ``K`` of the labelled states.
-    baselines: capture-point margins at ``"all"`` records, the ``"push"`` record, or ``"none"``.
-    slide_limit, min_base_height, height_drop, settle_speed: see
-      :func:`capjax.mjx.rollout.label_rollout`.
-  """
-
-  scene: str = "flat"
-  n_rollouts: int = 300
-  push_range: Tuple[float, float] = (0.0, 1.5)
-  duration: float = 1.5
-  seed: int = 0
-  record_every: int = 5
-  batch: int = 100
-  max_contacts: int = 12
-  baselines: str = "all"
-  slide_limit: float = 0.1
-  min_base_height: float = 0.5
-  height_drop: float = 0.1
-  settle_speed: float = 0.01
-
-
-@dataclasses.dataclass
-class Timing:
-  """Wall-clock seconds of one experiment's stages (each call timed to ``block_until_ready``).
-
-  ``*_first`` is the first batch (compilation included), ``*_rest`` the sum over
-  the other batches; the rates in :func:`summarize` use the rest (or the first
-  batch when there is only one).
-  """
-
-  setup: float = 0.0
-  sim_first: float = 0.0
-  sim_rest: float = 0.0
-  engine_first: float = 0.0
-  engine_rest: float = 0.0
-  baselines_first: float = 0.0
-  baselines_rest: float = 0.0
-  n_batches: int = 0
-  total: float = 0.0
-
-
-@dataclasses.dataclass
-class Experiment:
-  """What :func:`run_experiment` returns.
-
-  Attributes:
-    settings: the :class:`Settings`.
-    arrays: the labelled dataset, NumPy arrays, documented in :data:`ARRAY_DOCS`.
-    summary: :func:`summarize`'s dict (JSON-serializable).
-    timing: the :class:`Timing`.
-  """
-
-  settings: Settings
-  arrays: Dict[str, np.ndarray]
-  summary: Dict[str, Any]
-  timing: Timing
-
-
-#: Every key of :attr:`Experiment.arrays` (and of ``labels.npz``): shape, unit, meaning.
-#: ``n`` rollouts, ``T`` records, ``K`` contact slots.
-ARRAY_DOCS = {
-    "time": "(T,) time of each record after the push [s]; record 0 is the pushed start.",
-    "qvel0": "(n, nv) the pushed generalized velocity (MuJoCo's qvel) of each rollout.",
-    "push_speed": "(n,) CoM speed right after the push [m/s].",
-    "com": "(n, T, 3) CoM position [m].",
-    "com_vel": "(n, T, 3) CoM velocity [m/s].",
-    "mass": "(n, T) robot mass [kg].",
-    "points": "(n, T, K, 3) active robot-environment contact points [m] (inactive slots 0).",
-    "normals": "(n, T, K, 3) contact normals, from the environment into the robot.",
-    "mu": "(n, T, K) friction coefficients.",
-    "mask": "(n, T, K) bool: the slot holds an active contact.",
-    "n_dropped": "(n, T) active contacts beyond the capacity K (not seen by the engine).",
-    "base_height": "(n, T) height of the pelvis [m].",
-    "slide": "(n, T) largest displacement of the start's contact points [m].",
-    "speed": "(n, T) norm of the generalized velocity qvel (m/s and rad/s mixed, the paper's ||v||).",
-    "margin": "(n, T) capjax margin: >= 0 capturable [m/s^2], <= 0 not [m/s] (see capjax.Result).",
-    "capturable": "(n, T) bool, capjax's verdict.",
-    "status": "(n, T) int, capjax.Status code of each state.",
-    "cp_margin_convex_hull": "(n, T) capture point's signed distance to the contacts' convex hull [m], "
-                             "positive inside; nan where not computed.",
-    "cp_margin_support_polygon": "(n, T) capture point's signed distance to the support polygon [m], "
-                                 "positive inside; nan where not computed.",
-    "speed_margin": "(n,) capjax.speed_margin at the push (record 0) [m/s]: >= 0 capturable (how much faster along "
-                    "the CoM velocity), < 0 not (how much slower); only where add_speed_margin ran.",
-    "fell": "(n,) bool, the simulated outcome: a start contact point slid > slide_limit, or the pelvis "
-            "went below min_base_height, or the simulation diverged, at some record.",
-    "fall_time": "(n,) time of the first fallen record [s], inf without a fall.",
-    "fall_cause": "(n,) int8 bits: 1 slide, 2 base height, 4 diverged (at the fall record); 0 no fall.",
-    "settled": "(n,) bool: no fall and ||qvel|| < settle_speed at the last record (the paper's stop test).",
-    "capturable_at_push": "(n,) bool, capjax's verdict at record 0.",
-    "lead_time": "(n,) how long before the fall capjax's margin went and stayed <= 0 [s] (nan: no fall; "
-                 "0: not warning at the fall).",
-    "height_lead_time": "(n,) the same for the CoM-height heuristic (CoM > height_drop below its start) [s].",
-    "cp_lead_time_convex_hull": "(n,) the same for cp_margin_convex_hull <= 0 [s] (baselines='all' only).",
-    "cp_lead_time_support_polygon": "(n,) the same for cp_margin_support_polygon <= 0 [s] (baselines='all' only).",
-}
+__all__ = [
+    "PREDICTORS",
+    "PREDICTOR_TITLES",
+    "ARRAY_DOCS",
+    "Settings",
+    "Timing",
+    "Experiment",
+    "pin_to_one_cpu",
+    "push_velocities",
+    "run_experiment",
+    "t0_margins",
+    "push_states",
+    "add_speed_margin",
+    "lead_times",
+    "height_lead_times",
+    "summarize",
+    "summary_text",
+    "plot_margins",
+    "plot_lead_times",
+    "plot_roc_t0",
+    "readme_text",
+    "write_outputs",
+    "make_step_only",
+    "measure_throughput",
+]
 
 
 # ---------------------------------------------------------------------------
@@ -347,282 +256,6 @@ def _flatten(traj: rollout.Trajectory, lab: rollout.Labels) -> Dict[str, jax.Arr
   for region, m in lab.cp_lead_time.items():
     out[f"cp_lead_time_{region}"] = m
   return out
-
-
-# ---------------------------------------------------------------------------
-# Summary
-# ---------------------------------------------------------------------------
-def t0_margins(arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
-  """``predictor -> (n,)`` each available margin at the push (record 0)."""
-  out = {"capjax": arrays["margin"][:, 0]}
-  for region in cp_baselines.REGIONS:
-    key = f"cp_margin_{region}"
-    if key in arrays and np.all(np.isfinite(arrays[key][:, 0])):
-      out[f"cp_{region}"] = arrays[key][:, 0]
-  if "speed_margin" in arrays:
-    out["speed_margin"] = arrays["speed_margin"]
-  return out
-
-
-def push_states(arrays: Dict[str, np.ndarray]) -> capjax.CentroidalState:
-  """The centroidal states at the push (record 0) of a dataset, batch ``(n,)``."""
-  a = lambda k: jnp.asarray(arrays[k][:, 0])
-  contacts = capjax.Contacts(points=a("points"), normals=a("normals"), mu=a("mu"), mask=a("mask"))
-  return capjax.CentroidalState(com=a("com"), com_vel=a("com_vel"), mass=a("mass"), contacts=contacts)
-
-
-def add_speed_margin(exp: Experiment, config: Config = Config()) -> Experiment:
-  """Adds ``arrays["speed_margin"]`` (:func:`capjax.speed_margin` at the push) and redoes the summary.
-
-  The summary's predictors then include ``speed_margin``; its evaluations per
-  state are in ``summary["speed_margin_mean_evaluations"]``.
-  """
-  scores = metrics.speed_margin_scores(push_states(exp.arrays), exp.arrays["fell"], config=config)
-  exp.arrays["speed_margin"] = scores["margin"]
-  exp.summary = summarize(exp)
-  exp.summary["speed_margin_mean_evaluations"] = scores["mean_evaluations"]
-  return exp
-
-
-def lead_times(arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
-  """``predictor -> (n_falls,)`` lead times [s] of the fallen rollouts (``height``: the heuristic)."""
-  fell = arrays["fell"]
-  out = {"capjax": arrays["lead_time"][fell], "height": arrays["height_lead_time"][fell]}
-  for region in cp_baselines.REGIONS:
-    key = f"cp_lead_time_{region}"
-    if key in arrays:
-      out[f"cp_{region}"] = arrays[key][fell]
-  return out
-
-
-def height_lead_times(arrays: Dict[str, np.ndarray], drop: float) -> np.ndarray:
-  """``(n_falls,)`` lead times [s] of the CoM-height heuristic with threshold ``drop`` [m], from a dataset.
-
-  The same rule as :func:`capjax.mjx.rollout.label_rollout` (warn where the CoM
-  is more than ``drop`` below its start; the warning must hold from its onset to
-  the fall record), so other thresholds can be compared without rerunning.
-  """
-  fell = arrays["fell"]
-  t = arrays["time"]
-  z = arrays["com"][fell][..., 2]
-  warn = z < z[:, :1] - drop
-  fall_idx = np.minimum(np.searchsorted(t, arrays["fall_time"][fell] - 1e-9), len(t) - 1)
-  idx = np.arange(len(t))
-  bad_after = np.where((idx[None, :] <= fall_idx[:, None]) & ~warn, idx[None, :], -1).max(axis=-1, initial=-1)
-  onset = bad_after + 1
-  return np.where(onset <= fall_idx, t[fall_idx] - t[np.minimum(onset, len(t) - 1)], 0.0)
-
-
-def _rate(n: int, seconds: float) -> Optional[float]:
-  return n / seconds if seconds > 0 else None
-
-
-def summarize(exp: Experiment) -> Dict[str, Any]:
-  """Fall rate, AUCs of the t=0 margins, ROC points at 0, lead times, statuses, timing."""
-  a, s, tm = exp.arrays, exp.settings, exp.timing
-  n, t = a["margin"].shape
-  fell = a["fell"]
-  both = 0 < fell.sum() < n
-  predictors = {}
-  for name, m in t0_margins(a).items():
-    entry = {"auc": None, "false_alarm_at_0": None, "detection_at_0": None}
-    if both:
-      curve = metrics.roc(m, fell)
-      entry.update(auc=metrics.auc(curve), false_alarm_at_0=curve.at_zero[0], detection_at_0=curve.at_zero[1])
-    predictors[name] = entry
-  leads = {}
-  for name, x in lead_times(a).items():
-    leads[name] = {"median": float(np.median(x)) if x.size else None,
-                   "mean": float(np.mean(x)) if x.size else None,
-                   "warned_share": float(np.mean(x > 0)) if x.size else None}
-  status0 = {Status(int(c)).name: int(k) for c, k in zip(*np.unique(a["status"][:, 0], return_counts=True))}
-  cause = a["fall_cause"]
-  # the rates come from the compiled batches; with a single batch, from the first one
-  rest = tm.n_batches > 1
-  b = s.batch
-  n_rest = (n - b) if rest else n
-  sim_s = tm.sim_rest if rest else tm.sim_first
-  eng_s = tm.engine_rest if rest else tm.engine_first
-  base_s = tm.baselines_rest if rest else tm.baselines_first
-  n_steps_per_rollout = t * s.record_every
-  base_states = n_rest * (t if s.baselines == "all" else 1)
-  return {
-      "settings": dataclasses.asdict(s),
-      "n_rollouts": int(n),
-      "n_records": int(t),
-      "record_dt": float(a["time"][1] - a["time"][0]) if t > 1 else None,
-      "n_states_labelled": int(n * t),
-      "n_fell": int(fell.sum()),
-      "fall_rate": float(fell.mean()),
-      "fall_causes": {"slide": int(np.sum(cause & rollout.FALL_SLIDE > 0)),
-                      "base_height": int(np.sum(cause & rollout.FALL_HEIGHT > 0)),
-                      "diverged": int(np.sum(cause & rollout.FALL_DIVERGED > 0))},
-      "median_fall_time": float(np.median(a["fall_time"][fell])) if fell.any() else None,
-      "n_settled": int(a["settled"].sum()),
-      "capturable_at_push": float(a["capturable_at_push"].mean()),
-      "status_at_push": status0,
-      "max_dropped_contacts": int(a["n_dropped"].max()),
-      "predictors": predictors,
-      "lead_time": leads,
-      "timing": {
-          **dataclasses.asdict(tm),
-          "rates_from": "batches 2.. (compiled)" if rest else "the only batch (compilation included)",
-          "sim_env_steps_per_s": _rate(n_rest * n_steps_per_rollout, sim_s),
-          "engine_states_per_s": _rate(n_rest * t, eng_s),
-          "baselines_states_per_s": _rate(base_states, base_s) if s.baselines != "none" else None,
-      },
-  }
-
-
-def _fmt(x, spec: str = ".3f", none: str = "-") -> str:
-  return none if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
-
-
-def summary_text(summary: Dict[str, Any]) -> str:
-  """The summary as a plain-text table (what ``capjax label`` prints)."""
-  st = summary["settings"]
-  lines = [f"scene {st['scene']}: {summary['n_rollouts']} rollouts, push CoM speed "
-           f"{st['push_range'][0]:g}-{st['push_range'][1]:g} m/s, {st['duration']:g} s simulated, "
-           f"{summary['n_records']} records each ({summary['n_states_labelled']} states labelled)",
-           f"fell: {summary['n_fell']} ({100 * summary['fall_rate']:.1f}%; causes: "
-           + ", ".join(f"{k} {v}" for k, v in summary["fall_causes"].items())
-           + f"), median fall time {_fmt(summary['median_fall_time'], '.2f')} s; settled: {summary['n_settled']}",
-           f"capturable at the push: {100 * summary['capturable_at_push']:.1f}%  "
-           + " ".join(f"{k} {v}" for k, v in summary["status_at_push"].items()),
-           "",
-           f"{'t=0 margin':<22}{'AUC':>8}{'false alarm@0':>15}{'detection@0':>13}"]
-  for name, p in summary["predictors"].items():
-    lines.append(f"{PREDICTOR_TITLES.get(name, name):<22}{_fmt(p['auc']):>8}{_fmt(p['false_alarm_at_0']):>15}"
-                 f"{_fmt(p['detection_at_0']):>13}")
-  lines += ["", f"{'lead time [s] (falls)':<22}{'median':>8}{'mean':>8}{'warned':>9}"]
-  for name, p in summary["lead_time"].items():
-    title = "height heuristic" if name == "height" else PREDICTOR_TITLES.get(name, name)
-    warned = "-" if p["warned_share"] is None else f"{100 * p['warned_share']:.0f}%"
-    lines.append(f"{title:<22}{_fmt(p['median']):>8}{_fmt(p['mean']):>8}{warned:>9}")
-  tm = summary["timing"]
-  lines += ["", f"time: {tm['total']:.1f} s total; first batch (compilation included): simulation "
-            f"{tm['sim_first']:.1f} s, engine {tm['engine_first']:.1f} s, baselines {tm['baselines_first']:.1f} s",
-            f"rates ({tm['rates_from']}): simulation {_fmt(tm['sim_env_steps_per_s'], ',.0f')} env-steps/s, "
-            f"engine {_fmt(tm['engine_states_per_s'], ',.0f')} states/s, baselines "
-            f"{_fmt(tm['baselines_states_per_s'], ',.0f')} states/s"]
-  return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------------
-# Plots and files
-# ---------------------------------------------------------------------------
-def plot_margins(arrays: Dict[str, np.ndarray], ax=None, n_each: int = 6, seed: int = 0, title=None):
-  """capjax's margin over time of ``n_each`` random falls and non-falls (symlog axis; x: fall)."""
-  import matplotlib.pyplot as plt
-  if ax is None:
-    _, ax = plt.subplots(figsize=(7, 4.5))
-  rng = np.random.default_rng(seed)
-  t, fell = arrays["time"], arrays["fell"]
-  for sel, color, name in ((~fell, "tab:blue", "no fall"), (fell, "tab:red", "fall")):
-    idx = np.flatnonzero(sel)
-    idx = rng.choice(idx, size=min(n_each, idx.size), replace=False) if idx.size else idx
-    for j, i in enumerate(idx):
-      m = arrays["margin"][i]
-      # after a fall the robot is not held any more (it sinks through the floor: only soles
-      # and hands collide); that part is drawn faint
-      k = min(np.searchsorted(t, arrays["fall_time"][i] - 1e-9), len(t) - 1) if fell[i] else len(t) - 1
-      ax.plot(t[:k + 1], m[:k + 1], color=color, lw=1, alpha=0.85, label=name if j == 0 else None)
-      if fell[i]:
-        ax.plot(t[k:], m[k:], color=color, lw=0.6, alpha=0.2)
-        ax.plot(t[k], m[k], "x", color="k", ms=6)
-  ax.axhline(0.0, color="k", lw=0.8)
-  ax.set_yscale("symlog", linthresh=0.1)
-  ax.set_xlabel("time after the push [s]")
-  ax.set_ylabel("capjax margin (>0: m/s^2 left, <0: m/s unkilled)")
-  ax.set_title(title or "margin over time (x: fall; faint: after it)")
-  ax.legend(loc="best", fontsize=8)
-  return ax
-
-
-def plot_lead_times(arrays: Dict[str, np.ndarray], ax=None, title=None):
-  """Histograms of the lead times (> 0) of capjax, the height heuristic and the CP support margin over the falls."""
-  import matplotlib.pyplot as plt
-  if ax is None:
-    _, ax = plt.subplots(figsize=(6, 4))
-  leads = lead_times(arrays)
-  top = max([float(np.max(x)) for x in leads.values() if x.size] + [0.05])
-  bins = np.linspace(0.0, top, 31)
-  # step outlines in different styles: the predictors often warn at the same record
-  styles = (("capjax", "tab:green", "-", 2.5), ("height", "tab:gray", "-", 1.5),
-            ("cp_support_polygon", "tab:orange", "--", 1.5))
-  for name, color, ls, lw in styles:
-    if name in leads and leads[name].size:
-      x = leads[name]
-      label = "height heuristic" if name == "height" else PREDICTOR_TITLES[name]
-      label += f" (median {np.median(x):.2f} s; not warned: {int(np.sum(x <= 0))})"
-      # the falls it did not warn of (lead 0) are counted in the legend, not drawn: their bar
-      # would dwarf the rest
-      warned = x[x > 0]
-      if warned.size:
-        ax.hist(warned, bins=bins, histtype="step", lw=lw, ls=ls, color=color, label=label)
-      else:
-        ax.plot([], [], lw=lw, ls=ls, color=color, label=label)
-  ax.set_xlabel("lead time before the fall [s] (falls warned of)")
-  ax.set_ylabel("falls [count]")
-  ax.set_title(title or "lead time of the warning")
-  ax.legend(loc="best", fontsize=8)
-  return ax
-
-
-def plot_roc_t0(arrays: Dict[str, np.ndarray], ax=None, title=None):
-  """ROC curves of the t=0 margins against the outcome (like the paper's Fig. 4)."""
-  margins = {PREDICTOR_TITLES[k]: v for k, v in t0_margins(arrays).items()}
-  return metrics.plot_roc(margins, arrays["fell"], ax=ax, title=title or "ROC of the t=0 margin")
-
-
-def readme_text(exp: Experiment, command: str = "") -> str:
-  """``README.txt`` for ``labels.npz``: settings, then every key with dtype, shape and meaning."""
-  out = ["labels.npz: push-recovery rollouts of the capjax humanoid, labelled by capjax and the capture-point "
-         "baselines (after Del Prete, Tonneau & Mansard, T-RO 2018, Sec. V)", ""]
-  if command:
-    out += [f"Produced by: {command}", ""]
-  out += ["Settings:", *(f"  {k}: {v}" for k, v in dataclasses.asdict(exp.settings).items()), "",
-          "Load with numpy.load('labels.npz'); no pickle is needed. n = rollouts, T = records, K = contact slots.",
-          "", "Keys:"]
-  for key, value in exp.arrays.items():
-    out.append(f"  {key}  {value.dtype}  {tuple(value.shape)}")
-    out.append(f"      {ARRAY_DOCS.get(key, '(undocumented)')}")
-  out += ["", "Status codes:", *(f"  {int(s):>2} {s.name}" for s in Status)]
-  return "\n".join(out) + "\n"
-
-
-def write_outputs(exp: Experiment, out_dir: Path, command: str = "", plots: bool = True) -> List[Path]:
-  """Writes ``labels.npz``, ``README.txt``, ``summary.json``, ``summary.txt`` and the plots into ``out_dir``.
-
-  Plots (PNG): ``margin_over_time.png``, ``roc_t0.png`` (needs falls and
-  non-falls), ``lead_time_hist.png`` (needs falls). Returns the paths written.
-  """
-  out_dir = Path(out_dir)
-  out_dir.mkdir(parents=True, exist_ok=True)
-  paths = [out_dir / "labels.npz", out_dir / "README.txt", out_dir / "summary.json", out_dir / "summary.txt"]
-  np.savez_compressed(paths[0], **exp.arrays)
-  paths[1].write_text(readme_text(exp, command))
-  paths[2].write_text(json.dumps({"command": command, **exp.summary}, indent=2) + "\n")
-  paths[3].write_text(summary_text(exp.summary) + "\n")
-  if plots:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    scene = exp.settings.scene
-    fell = exp.arrays["fell"]
-    jobs = [("margin_over_time.png", lambda ax: plot_margins(exp.arrays, ax, title=f"{scene}: margin over time"))]
-    if 0 < fell.sum() < fell.size:
-      jobs.append(("roc_t0.png", lambda ax: plot_roc_t0(exp.arrays, ax, title=f"{scene}: ROC of the t=0 margin")))
-    if fell.any():
-      jobs.append(("lead_time_hist.png", lambda ax: plot_lead_times(exp.arrays, ax, title=f"{scene}: lead time")))
-    for name, draw in jobs:
-      fig, ax = plt.subplots(figsize=(6.5, 4.5))
-      draw(ax)
-      fig.tight_layout()
-      fig.savefig(out_dir / name, dpi=110)
-      plt.close(fig)
-      paths.append(out_dir / name)
-  return paths
 
 
 # ---------------------------------------------------------------------------
