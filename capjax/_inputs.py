@@ -83,7 +83,7 @@ def checked(com, com_vel, contacts: Optional[Contacts], mass, gravity, config: C
   """:func:`capturability`'s argument checks and casts, on shapes and dtypes (and concrete values).
 
   Returns ``((com, com_vel, contacts, gravity, mass), batch, dtype)``: the
-  arguments of :func:`capjax.capturability._capturability_batched`, the broadcast batch shape and
+  arguments of :func:`capjax.capturability._flatten`, the broadcast batch shape and
   the program's float dtype. Traces nothing, so :func:`capjax.label_sharded`
   gets the same errors and batch shape without tracing the engine.
   """

@@ -61,7 +61,12 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   """
   config, execution = config.split(execution)
   args, batch, dt = checked(com, com_vel, contacts, mass, gravity, config, execution)
-  return _capturability_batched(*args, batch=batch, config=config, execution=execution, dtype=dt)
+  if math.prod(batch) == 0 or any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args)):
+    return _capturability_batched(*args, batch=batch, config=config, execution=execution, dtype=dt)
+  # Called eagerly: the engine is compiled for the flat batch alone, so inputs of other leading dims or
+  # broadcasts (one stance, many velocities) of the same number of states reuse its program.
+  res = _capturability_flat(*_flatten(*args, batch=batch, dtype=dt), config=config, execution=execution)
+  return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
 
 
 def _checked(com, com_vel, contacts, mass, gravity, config: Config, execution: Optional[Execution] = None):
@@ -75,27 +80,29 @@ def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batc
                            execution: Execution = Execution()):
   """Casts to ``dtype``, broadcasts to ``batch``, flattens, judges, and restores the leading dims (one jit)."""
   config, execution = config.split(execution)
+  flat = _flatten(com, com_vel, contacts, gravity, mass, batch=batch, dtype=dtype)
+  judge = functools.partial(_capturability_flat, config=config, execution=execution)
+  if math.prod(batch) == 0:
+    # An empty batch: an empty result of the right shapes (the engine's reshapes need a state).
+    one = lambda x: jnp.zeros((1,) + x.shape[1:], x.dtype)
+    shapes = jax.eval_shape(judge, *jax.tree_util.tree_map(one, flat))
+    return jax.tree_util.tree_map(lambda x: jnp.zeros(batch + x.shape[1:], x.dtype), shapes)
+  res = judge(*flat)
+  return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
+
+
+@functools.partial(jax.jit, static_argnames=("batch", "dtype"))
+def _flatten(com, com_vel, contacts: Contacts, gravity, mass, batch, dtype):
+  """The inputs cast to ``dtype``, broadcast to ``batch`` and flattened: ``(B, 3)``, ``(B, 3)``, ``Contacts``
+  with ``(B, K, ...)`` leaves, ``(B, 3)``, ``(B,)``, with ``B = prod(batch)``."""
   cast = lambda x: x.astype(dtype)
-  com, com_vel, gravity = cast(com), cast(com_vel), cast(gravity)
-  contacts = Contacts(points=cast(contacts.points), normals=cast(contacts.normals), mu=cast(contacts.mu),
-                      mask=contacts.mask.astype(bool),
-                      tangents=None if contacts.tangents is None else cast(contacts.tangents))
-  mass = cast(mass)
   flat = math.prod(batch)
   k = contacts.points.shape[-2]
   bc = lambda x, tail: jnp.broadcast_to(x, batch + tail).reshape((flat,) + tail)
-  c = Contacts(points=bc(contacts.points, (k, 3)), normals=bc(contacts.normals, (k, 3)), mu=bc(contacts.mu, (k,)),
-               mask=bc(contacts.mask, (k,)),
-               tangents=None if contacts.tangents is None else bc(contacts.tangents, (k, 3)))
-  judge = functools.partial(_capturability_flat, config=config, execution=execution)
-  if flat == 0:
-    # An empty batch: an empty result of the right shapes (the engine's reshapes need a state).
-    one = lambda x: jnp.zeros((1,) + x.shape[1:], x.dtype)
-    shapes = jax.eval_shape(judge, one(bc(com, (3,))), one(bc(com_vel, (3,))), jax.tree_util.tree_map(one, c),
-                            one(bc(gravity, (3,))), one(bc(mass, ())))
-    return jax.tree_util.tree_map(lambda x: jnp.zeros(batch + x.shape[1:], x.dtype), shapes)
-  res = judge(bc(com, (3,)), bc(com_vel, (3,)), c, bc(gravity, (3,)), bc(mass, ()))
-  return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
+  c = Contacts(points=bc(cast(contacts.points), (k, 3)), normals=bc(cast(contacts.normals), (k, 3)),
+               mu=bc(cast(contacts.mu), (k,)), mask=bc(contacts.mask.astype(bool), (k,)),
+               tangents=None if contacts.tangents is None else bc(cast(contacts.tangents), (k, 3)))
+  return bc(cast(com), (3,)), bc(cast(com_vel), (3,)), c, bc(cast(gravity), (3,)), bc(cast(mass), ())
 
 
 @functools.partial(jax.jit, static_argnames=("config", "execution"))

@@ -7,7 +7,7 @@ import pytest
 
 import capjax
 from capjax import Status
-from capjax.capturability import _capturability_batched
+from capjax.capturability import _capturability_flat
 
 
 def _data(testdata, s="s3", n=100):
@@ -49,11 +49,15 @@ def test_user_jit_and_vmap(testdata):
 def test_one_compilation_per_shape(testdata):
   d, ct = _data(testdata, n=64)
   cfg = capjax.Config(max_iterations=119)  # a config no other test uses: a fresh cache entry
-  before = _capturability_batched._cache_size()
+  before = _capturability_flat._cache_size()
   capjax.capturability(d["com"], d["com_vel"], ct, config=cfg)
   capjax.capturability(d["com"] + 0.01, d["com_vel"] * 0.5, ct, config=cfg)
   capjax.capturability(d["com"][::-1].copy(), d["com_vel"], ct, config=cfg)
-  assert _capturability_batched._cache_size() == before + 1
+  # Other leading dims, a broadcast stance, a mass: the same 64 states for the engine, the same program.
+  capjax.capturability(d["com"].reshape(8, 8, 3), d["com_vel"].reshape(8, 8, 3),
+                       jax.tree_util.tree_map(lambda x: x.reshape((8, 8) + x.shape[1:]), ct), config=cfg)
+  capjax.capturability(d["com"][0], d["com_vel"], jax.tree_util.tree_map(lambda x: x[0], ct), d["mass"], config=cfg)
+  assert _capturability_flat._cache_size() == before + 1
 
 
 @pytest.mark.parametrize("shift", [[1000.0, -500.0, 3.0], [0.0, 1000.0, 0.0]])

@@ -1,6 +1,5 @@
 """Invariances and monotonicity that must hold, checked on states hypothesis picks."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -45,10 +45,10 @@ def test_bad_arguments():
 def test_static_check_compiles_once_per_stance_size():
   # Each batch shape of the engine costs a compilation (about 30 s on the 2-core CPU), so the sampler's
   # static check runs in chunks of one size whatever n; a stance size it has seen compiles nothing new.
-  from capjax.capturability import _capturability_batched
+  from capjax.capturability import _capturability_flat
   scenarios.random_multi_contact(jax.random.PRNGKey(1), 3, 2)
-  before = _capturability_batched._cache_size()
+  before = _capturability_flat._cache_size()
   for n in (1, 10, scenarios._STATIC_CHUNK // 8 + 3):  # the last (515 x 8 > one chunk) is judged candidate by candidate
     st = scenarios.random_multi_contact(jax.random.PRNGKey(n), n, 2)
     assert st.com.shape == (n, 3)
-  assert _capturability_batched._cache_size() == before
+  assert _capturability_flat._cache_size() == before

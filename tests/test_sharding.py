@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 import capjax
-from capjax.capturability import _capturability_batched
+from capjax.capturability import _capturability_flat
 
 _COMMON = r"""
 import sys
@@ -213,12 +213,12 @@ def test_one_device_equals_capturability(workers):
   """The single default device (a mesh of 1): capturability's results, compilation and errors."""
   state = _feet_states()
   ref = capjax.capturability(state)
-  compiled = _capturability_batched._cache_size()
+  compiled = _capturability_flat._cache_size()
   mesh = jax.make_mesh((1,), ("batch",), devices=jax.devices()[:1])
   res = capjax.label_sharded(state, mesh=mesh)
   assert isinstance(res, capjax.Result) and isinstance(res.margin, np.ndarray)
   _same(res, ref)
-  assert _capturability_batched._cache_size() == compiled, "one device: capturability's own compilation"
+  assert _capturability_flat._cache_size() == compiled, "one device: capturability's own compilation"
   _same(capjax.label_sharded(state.com, state.com_vel, state.contacts, state.mass, mesh=mesh), ref)
   # the same checks, the same messages
   bad = [dict(mass=-np.ones(40)), dict(com_vel=np.zeros((40, 2))), dict(com=np.zeros((7, 3)))]
