@@ -23,21 +23,6 @@ import capjax
 capjax.configure_cpu()
 
 
-
-def pin_trials_to_one_core() -> None:
-  """Runs this process of balance trials on one CPU core where JAX runs on the CPU; call before JAX runs.
-
-  MJX under multi-threaded XLA:CPU hangs (docs/xla_cpu.md, "The hang"), and the trials step MJX: a run of
-  2,048 lanes of 3 contacts on the 2-core AMD EPYC sat at its first chunk without using the CPU, with XLA's
-  default threads and with ``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1`` alike
-  (2026-12-25); pinned, it ran. More cores: one process per core, each pinned
-  (``scripts/device/run_parallel.sh``). A process already held to one core, or one on an accelerator, is
-  left as it is (:func:`capjax.mjx.experiment.pin_to_one_cpu`).
-  """
-  from capjax.mjx.experiment import pin_to_one_cpu
-  pin_to_one_cpu()
-
-
 def cpu_model() -> str:
   """The CPU's model name (``/proc/cpuinfo``), or what ``platform`` knows."""
   try:

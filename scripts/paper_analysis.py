@@ -46,9 +46,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from _common import (add_trial_arguments, checkpoint_path, exit_if_paused, finished_earlier, machine,  # noqa: E402
-                     part_path, part_states, pause_budget, replace_section, saved_parts, trial_settings,
-                     pin_trials_to_one_core)
-
+                     part_path, part_states, pause_budget, replace_section, saved_parts, trial_settings)
 
 
 def parse(argv=None):
@@ -231,5 +229,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  pin_trials_to_one_core()  # a program of its own, not a test importing it
   main()

@@ -2,7 +2,7 @@
 # Parts of the paper experiment (or its analysis) in parallel processes on a many-core host, on the CPU:
 #   bash scripts/device/run_parallel.sh SCRIPT SETTING START N PROCS [more options of SCRIPT]
 # SCRIPT is paper_experiment or paper_analysis. Process i runs states START + i*N/PROCS onwards (N/PROCS of them)
-# in its own out/par/<setting>/p<i>, pinned to core i, JAX on the CPU with one thread and the active-set QP with one thread; the
+# in its own out/par/<setting>/p<i>, JAX on the CPU with one thread and the active-set QP with one thread; the
 # parts (<setting>_from<K>.npz/.json) are copied to $OUT/parts. States: out/states/initial_<scene>.npz (carried,
 # or sampled here with every core first). Needs .whl in carry (scripts/device/setup.sh).
 set -o pipefail
@@ -21,7 +21,7 @@ for i in $(seq 0 $((procs - 1))); do
   [ "$m" -gt 0 ] || break
   d=out/par/$setting/p$i; mkdir -p "$d"
   JAX_PLATFORMS=cpu XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" \
-    OMP_NUM_THREADS=1 taskset -c "$((i % $(nproc)))" python "scripts/$script.py" --settings "$setting" --start "$k" --n "$m" --states out/states \
+    OMP_NUM_THREADS=1 python "scripts/$script.py" --settings "$setting" --start "$k" --n "$m" --states out/states \
     --qp-threads 1 --out "$d" "$@" > "$d/log.txt" 2>&1 &
   pids+=($!)
 done
