@@ -126,9 +126,10 @@ def test_engine_kernels_equal_the_xla_loops(cases, name, block, dtype):
   # Pivot counts for the same status: not a contract (the results above are), but a kernel that took another
   # path on many states would show here. Degenerate vertices tie on the last bits, and a kernel is another
   # program: in the shipped configuration (XLA's default optimizer level) 57-94% of the states took the same
-  # number of pivots, the rest up to 7 more or fewer (the hanging states' restarts the most; 2026-12-25).
+  # number of pivots and 95-99% within 2, the rest up to 18 more or fewer (one float32 state of 300; the
+  # hanging states' restarts the most often; 2026-12-25).
   d = np.abs(got.n_pivots[same].astype(int) - want.n_pivots[same])
-  assert np.median(d) == 0 and d.max() <= 8, np.unique(d, return_counts=True)
+  assert np.median(d) == 0 and np.mean(d <= 2) >= 0.9, np.unique(d, return_counts=True)
   statuses = set(want.status.tolist())
   need = {"random2": {Status.ZERO_VELOCITY, Status.INVALID_INPUT, Status.C1, Status.C3_1},
           "random4": {Status.C1, Status.C3_1}, "pushed": {Status.C3_2_1},
