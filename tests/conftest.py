@@ -34,8 +34,8 @@ def testdata():
   return dict(np.load(TESTDATA))
 
 
-# The costliest test files first (by compile time per file, measured with
-# CAPJAX_TEST_COMPILE_LOG on the project's 2-core AMD EPYC): CI runs them with ``-n 2 --dist loadfile``, one file
+# The costliest test files first (by test time per file in CI's tier, shipped configuration, 2-core AMD EPYC,
+# docs/benchmarks.md#the-test-suite): CI runs them with ``-n 2 --dist loadfile``, one file
 # per worker at a time, so a heavy file drawn last would leave the other worker
 # idle for its length. The rest keep pytest's order. pytest-xdist would by
 # default hand out the files with the most tests first (the 201 cheap ones of
@@ -167,9 +167,8 @@ def _release_compiled_programs():
   Each compiled capjax program holds about 2,600 memory mappings on XLA:CPU
   (jax 0.10.2, counted in /proc/self/maps), and Linux caps a process at
   ``vm.max_map_count`` (65,530 by default). A suite worker was seen at 62,330,
-  and the tests whose workers died of SIGSEGV inside ``backend_compile`` (the
-  crashes .ci/run retries) were the same three in two full runs, each passing
-  alone. ``jax.clear_caches()`` frees them (8,350 mappings after 3
+  and the tests whose workers died of SIGSEGV inside ``backend_compile`` were
+  the same three in two full runs, each passing alone. ``jax.clear_caches()`` frees them (8,350 mappings after 3
   compilations, 538 after clearing), at the price of compiling again what a
   later test would have reused.
   """

@@ -29,8 +29,6 @@ TIMEOUT = 420
 def _kernel_env() -> dict:
   env = dict(os.environ)
   env.update(CAPJAX_NOTEBOOK_SMALL="1", MPLBACKEND="Agg", PYTHONWARNINGS="ignore")
-  # The kernel must not write to the test run's progress log (.ci/run reads it after a crash).
-  env.pop("CAPJAX_TEST_PROGRESS", None)
   return env
 
 
@@ -61,7 +59,7 @@ def test_notebook_runs(path: Path):
     book = _execute(path)
   except nbclient.exceptions.DeadKernelError:
     # The kernel died of a signal (XLA:CPU's compiler was seen to crash under load on the 2-core
-    # machine, never reproducibly): as .ci/run does for a crashed pytest, run it once more. A cell
+    # machine, never reproducibly): run it once more. A cell
     # that raises is never retried.
     print(f"{path.name}: the kernel died; running it again")
     book = _execute(path)

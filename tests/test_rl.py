@@ -492,7 +492,7 @@ def test_tiny_training_end_to_end(tiny_training):
   """``train_push_recovery.main(['--tiny', ...])``: both trainings, the fixed test pushes, the summary files."""
   out = tiny_training["out"]
   code, log = _wait(tiny_training["proc"], 420)
-  if code is None or code < 0:  # an XLA:CPU hang (see the module doc) or crash (see .ci/run): once more
+  if code is None or code < 0:  # an XLA:CPU hang (see the module doc) or crash: once more
     code, log = _wait(_start_worker(out, tiny_training["cpu"]), 420)
   assert code == 0, log[-3000:]
   summary = json.loads((out / "summary.json").read_text())
