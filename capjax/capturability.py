@@ -61,34 +61,22 @@ def capturability(com, com_vel=None, contacts: Optional[Contacts] = None, mass=N
   """
   config, execution = config.split(execution)
   args, batch, dt = checked(com, com_vel, contacts, mass, gravity, config, execution)
-  if math.prod(batch) == 0 or any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args)):
-    return _capturability_batched(*args, batch=batch, config=config, execution=execution, dtype=dt)
-  # Called eagerly: the engine is compiled for the flat batch alone, so inputs of other leading dims or
-  # broadcasts (one stance, many velocities) of the same number of states reuse its program.
-  res = _capturability_flat(*_flatten(*args, batch=batch, dtype=dt), config=config, execution=execution)
-  return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
-
-
-def _checked(com, com_vel, contacts, mass, gravity, config: Config, execution: Optional[Execution] = None):
-  """:func:`capjax._inputs.checked` of ``config`` split from its execution aliases (and ``execution``)."""
-  config, execution = config.split(execution)
-  return checked(com, com_vel, contacts, mass, gravity, config, execution)
-
-
-@functools.partial(jax.jit, static_argnames=("batch", "config", "execution", "dtype"))
-def _capturability_batched(com, com_vel, contacts: Contacts, gravity, mass, batch, config, dtype,
-                           execution: Execution = Execution()):
-  """Casts to ``dtype``, broadcasts to ``batch``, flattens, judges, and restores the leading dims (one jit)."""
-  config, execution = config.split(execution)
-  flat = _flatten(com, com_vel, contacts, gravity, mass, batch=batch, dtype=dtype)
+  flat = _flatten(*args, batch=batch, dtype=dt)
   judge = functools.partial(_capturability_flat, config=config, execution=execution)
   if math.prod(batch) == 0:
     # An empty batch: an empty result of the right shapes (the engine's reshapes need a state).
     one = lambda x: jnp.zeros((1,) + x.shape[1:], x.dtype)
     shapes = jax.eval_shape(judge, *jax.tree_util.tree_map(one, flat))
     return jax.tree_util.tree_map(lambda x: jnp.zeros(batch + x.shape[1:], x.dtype), shapes)
-  res = judge(*flat)
-  return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)
+  # The engine's program sees the flat batch alone: inputs of other leading dims or broadcasts (one stance,
+  # many velocities) of the same number of states reuse it.
+  return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), judge(*flat))
+
+
+def _checked(com, com_vel, contacts, mass, gravity, config: Config, execution: Optional[Execution] = None):
+  """:func:`capjax._inputs.checked` of ``config`` split from its execution aliases (and ``execution``)."""
+  config, execution = config.split(execution)
+  return checked(com, com_vel, contacts, mass, gravity, config, execution)
 
 
 @functools.partial(jax.jit, static_argnames=("batch", "dtype"))
